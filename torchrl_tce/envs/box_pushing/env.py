@@ -1,0 +1,379 @@
+"""Step-based box pushing environment: a torque-controlled Franka Panda pushes a box to a target.
+
+Physics: timestep 0.002 s, 10 substeps per env step (``dt = 0.02``), 100 steps per episode.
+The step action ``a`` (7-D, in ``[-1, 1]``) becomes the joint torque
+``clip(10 * clip(a, -1, 1) + qfrc_bias, -limits, limits)`` with the bias (gravity and Coriolis)
+compensation recomputed at every substep. The observation (28-D, float64) is
+``[qpos(7), qvel(7), box_pos(3), box_quat(4), target_pos(3), target_quat(4)]``.
+
+Each ``reset`` samples the target pose (x in [0.3, 0.6], y in [-0.45, 0.45], uniform yaw, at
+least 0.3 m from the box in the plane), places the box (fixed at (0.4, 0.3) with zero yaw, or
+sampled like the target when ``random_init=True``) and solves the inverse kinematics that puts
+the rod tip 0.15 m above the box centre with the rod pointing down.
+
+Example:
+    >>> import numpy as np
+    >>> from torchrl_tce.envs.box_pushing import BoxPushingEnv
+    >>> env = BoxPushingEnv(reward_type="dense")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape
+    (28,)
+    >>> obs, reward, terminated, truncated, info = env.step(np.zeros(7))
+    >>> bool(terminated), bool(truncated), info["is_success"]
+    (False, False, False)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from torchrl_tce.envs.box_pushing.ik import solve_rod_ik
+from torchrl_tce.envs.box_pushing.model import (
+    BOX_INIT_POS,
+    TORQUE_LIMITS,
+    build_box_pushing_model,
+)
+from torchrl_tce.envs.box_pushing.rewards import (
+    REWARD_TYPES,
+    UNSTABLE_REWARD,
+    BoxPushingState,
+    RewardTerms,
+    reward_from_terms,
+)
+
+__all__ = ["BoxPushingEnv"]
+
+NUM_DOF = 7
+OBS_DIM = 28
+BOX_POS_SLICE = slice(14, 21)  # box pos + quat in the observation
+TARGET_SLICE = slice(21, 28)  # target pos + quat
+PD_GAINS_P = 0.01 * np.array([120.0, 120.0, 120.0, 120.0, 50.0, 30.0, 10.0])
+PD_GAINS_D = 0.01 * np.array([10.0, 10.0, 10.0, 10.0, 6.0, 5.0, 3.0])
+ACTION_SCALE = 10.0
+TARGET_X_RANGE = (0.3, 0.6)
+TARGET_Y_RANGE = (-0.45, 0.45)
+MIN_BOX_TARGET_DIST = 0.3
+ROD_START_HEIGHT = 0.15
+_INSTABILITY_WARNINGS = [
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+]
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+class BoxPushingEnv(gym.Env):
+    """Franka box pushing with a rod end-effector (see the module docstring for the dynamics).
+
+    Args:
+        reward_type: ``"dense"``, ``"temporal_sparse"`` or ``"temporal_spatial_sparse"``
+            (formulas in :mod:`torchrl_tce.envs.box_pushing.rewards`).
+        random_init: sample the initial box pose too (otherwise (0.4, 0.3, -0.01), zero yaw).
+        render_mode: ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"``.
+        width: render width in pixels.
+        height: render height in pixels.
+        camera_name: camera to render from (default: the model's ``"overview"`` camera).
+
+    Episodes last 100 steps: ``truncated`` becomes True at step 100, where
+    ``info["is_success"]`` is evaluated (False before). An unstable simulation (MuJoCo
+    bad-acceleration/position/velocity warnings or a non-finite state) or a non-finite action
+    ends the episode with ``terminated=True`` and reward -50, flagged by ``info["unstable"]`` /
+    ``info["invalid_action"]``.
+
+    Example:
+        >>> env = BoxPushingEnv(random_init=True)
+        >>> obs, _ = env.reset(seed=1)
+        >>> a = env.tracking_action(env.current_pos, np.zeros(7))
+        >>> bool(np.allclose(a, 0.0))
+        True
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        reward_type: str = "dense",
+        random_init: bool = False,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+        camera_name: str | None = "overview",
+    ) -> None:
+        if reward_type not in REWARD_TYPES:
+            raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.reward_type = reward_type
+        self.random_init = bool(random_init)
+        self.render_mode = render_mode
+        self.model = build_box_pushing_model(width, height)
+        self.data = mujoco.MjData(self.model)
+        self.frame_skip = 10
+        self.max_episode_steps = 100
+        self.num_dof = NUM_DOF
+        self.failure_penalty = UNSTABLE_REWARD
+        self._tip_site = self.model.site("rod_tip").id
+        self._box_qpos = slice(7, 14)
+        self._target_mocap = self.model.body("target").mocapid[0]
+        self.torque_limits = TORQUE_LIMITS.copy()  # N m, applied by the ctrllimited motors
+        # Views into the MjData buffers (stable for the lifetime of self.data).
+        self._ctrl_view = self.data.ctrl
+        self._bias_view = self.data.qfrc_bias[:NUM_DOF]
+        self._steps = 0
+        self._fixed_init_qpos: np.ndarray | None = None
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(NUM_DOF,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
+        mask = np.zeros(OBS_DIM, dtype=bool)
+        mask[TARGET_SLICE] = True
+        if self.random_init:
+            mask[BOX_POS_SLICE] = True
+        self.context_mask = mask
+
+        from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
+
+        self.mujoco_renderer = MujocoRenderer(
+            self.model, self.data, width=width, height=height, camera_name=camera_name
+        )
+        mujoco.mj_forward(self.model, self.data)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def dt(self) -> float:
+        """Duration of one env step (s)."""
+        return float(self.model.opt.timestep * self.frame_skip)
+
+    @property
+    def elapsed_steps(self) -> int:
+        """Number of steps taken since the last reset."""
+        return self._steps
+
+    @property
+    def current_pos(self) -> np.ndarray:
+        """Copy of the 7 arm joint positions."""
+        return self.data.qpos[:NUM_DOF].copy()
+
+    @property
+    def current_vel(self) -> np.ndarray:
+        """Copy of the 7 arm joint velocities."""
+        return self.data.qvel[:NUM_DOF].copy()
+
+    @property
+    def rod_tip_pos(self) -> np.ndarray:
+        """Copy of the rod tip position (world frame)."""
+        return self.data.site_xpos[self._tip_site].copy()
+
+    @property
+    def rod_axis(self) -> np.ndarray:
+        """Unit vector along the rod, from the hand to the tip."""
+        return self.data.site_xmat[self._tip_site].reshape(3, 3)[:, 2].copy()
+
+    # ------------------------------------------------------------------ control
+    def tracking_action(self, des_pos: np.ndarray, des_vel: np.ndarray) -> np.ndarray:
+        """PD law ``Kp (q_des - q) + Kd (qd_des - qd)`` in action units (before clip and x10).
+
+        Args:
+            des_pos: desired joint positions [7].
+            des_vel: desired joint velocities [7].
+        """
+        des_pos = np.asarray(des_pos, dtype=np.float64)
+        des_vel = np.asarray(des_vel, dtype=np.float64)
+        if des_pos.shape != (NUM_DOF,) or des_vel.shape != (NUM_DOF,):
+            raise ValueError(
+                f"des_pos and des_vel must have shape ({NUM_DOF},), got {des_pos.shape} and "
+                f"{des_vel.shape}"
+            )
+        q = self.data.qpos[:NUM_DOF]
+        qd = self.data.qvel[:NUM_DOF]
+        return PD_GAINS_P * (des_pos - q) + PD_GAINS_D * (des_vel - qd)
+
+    # ------------------------------------------------------------------ state access
+    def set_task_state(
+        self,
+        qpos: np.ndarray | None = None,
+        qvel: np.ndarray | None = None,
+        box_pos: np.ndarray | None = None,
+        box_quat: np.ndarray | None = None,
+        target_pos: np.ndarray | None = None,
+        target_quat: np.ndarray | None = None,
+    ) -> None:
+        """Overwrite parts of the state (arm joints, box pose, target pose) and recompute.
+
+        The box velocity is zeroed whenever its pose is set.
+        """
+        d = self.data
+        if qpos is not None:
+            d.qpos[:NUM_DOF] = self._checked(qpos, NUM_DOF, "qpos")
+        if qvel is not None:
+            d.qvel[:NUM_DOF] = self._checked(qvel, NUM_DOF, "qvel")
+        if box_pos is not None:
+            d.qpos[7:10] = self._checked(box_pos, 3, "box_pos")
+            d.qvel[7:13] = 0.0
+        if box_quat is not None:
+            quat = self._checked(box_quat, 4, "box_quat")
+            d.qpos[10:14] = quat / np.linalg.norm(quat)
+            d.qvel[7:13] = 0.0
+        if target_pos is not None:
+            d.mocap_pos[self._target_mocap] = self._checked(target_pos, 3, "target_pos")
+        if target_quat is not None:
+            quat = self._checked(target_quat, 4, "target_quat")
+            d.mocap_quat[self._target_mocap] = quat / np.linalg.norm(quat)
+        mujoco.mj_forward(self.model, d)
+
+    @staticmethod
+    def _checked(value: np.ndarray, size: int, name: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (size,):
+            raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+        return arr
+
+    def _task_state(self, torque: np.ndarray) -> BoxPushingState:
+        d = self.data
+        return BoxPushingState(
+            qpos=d.qpos[:NUM_DOF].copy(),
+            qvel=d.qvel[:NUM_DOF].copy(),
+            box_pos=d.qpos[7:10].copy(),
+            box_quat=d.qpos[10:14].copy(),
+            target_pos=d.mocap_pos[self._target_mocap].copy(),
+            target_quat=d.mocap_quat[self._target_mocap].copy(),
+            rod_tip_pos=self.rod_tip_pos,
+            rod_axis=self.rod_axis,
+            torque=torque,
+        )
+
+    def _get_obs(self) -> np.ndarray:
+        d = self.data
+        obs = np.concatenate(
+            [
+                d.qpos[:NUM_DOF],
+                d.qvel[:NUM_DOF],
+                d.qpos[self._box_qpos],
+                d.mocap_pos[self._target_mocap],
+                d.mocap_quat[self._target_mocap],
+            ]
+        )
+        if not np.isfinite(obs).all():
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        return obs
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        rng = self.np_random
+        mujoco.mj_resetData(self.model, self.data)
+        if self.random_init:
+            box_pos = np.array(
+                [rng.uniform(*TARGET_X_RANGE), rng.uniform(*TARGET_Y_RANGE), BOX_INIT_POS[2]]
+            )
+            box_quat = _yaw_quat(rng.uniform(0.0, 2.0 * np.pi))
+        else:
+            box_pos = BOX_INIT_POS.copy()
+            box_quat = _yaw_quat(0.0)
+        while True:
+            target_xy = np.array([rng.uniform(*TARGET_X_RANGE), rng.uniform(*TARGET_Y_RANGE)])
+            if np.linalg.norm(target_xy - box_pos[:2]) >= MIN_BOX_TARGET_DIST:
+                break
+        target_pos = np.array([target_xy[0], target_xy[1], BOX_INIT_POS[2]])
+        target_quat = _yaw_quat(rng.uniform(0.0, 2.0 * np.pi))
+
+        if self.random_init or self._fixed_init_qpos is None:
+            tip_goal = box_pos + np.array([0.0, 0.0, ROD_START_HEIGHT])
+            result = solve_rod_ik(self.model, self.data, tip_goal, np.array([0.0, 0.0, -1.0]))
+            if not self.random_init:
+                self._fixed_init_qpos = result.qpos
+            arm_qpos = result.qpos
+        else:
+            arm_qpos = self._fixed_init_qpos
+        d = self.data
+        d.qpos[:NUM_DOF] = arm_qpos
+        d.qvel[:] = 0.0
+        d.qpos[7:10] = box_pos
+        d.qpos[10:14] = box_quat
+        d.mocap_pos[self._target_mocap] = target_pos
+        d.mocap_quat[self._target_mocap] = target_quat
+        # Leaves the data at "after mj_step1" for the substep loop in step().
+        mujoco.mj_forward(self.model, d)
+        self._steps = 0
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), self._info()
+
+    def _info(
+        self,
+        terms: RewardTerms | None = None,
+        is_success: bool = False,
+        unstable: bool = False,
+        invalid: bool = False,
+    ) -> dict[str, Any]:
+        if terms is None:
+            terms = RewardTerms.from_state(self._task_state(np.zeros(NUM_DOF)))
+        return {
+            "box_goal_pos_dist": terms.box_goal_pos_dist,
+            "box_goal_rot_dist": terms.box_goal_rot_dist,
+            "rod_tip_box_dist": terms.rod_tip_box_dist,
+            "rod_tilt": terms.rod_tilt,
+            "is_success": bool(is_success),
+            "unstable": bool(unstable),
+            "invalid_action": bool(invalid),
+        }
+
+    def _warning_count(self) -> int:
+        return int(self.data.warning.number[_INSTABILITY_WARNINGS].sum())
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (NUM_DOF,):
+            raise ValueError(f"action must have shape ({NUM_DOF},), got {action.shape}")
+        self._steps += 1
+        truncated = self._steps >= self.max_episode_steps
+        if not np.isfinite(action).all():
+            info = self._info(invalid=True)
+            return self._get_obs(), UNSTABLE_REWARD, True, truncated, info
+
+        torque = ACTION_SCALE * np.clip(action, -1.0, 1.0)
+        model, d = self.model, self.data
+        ctrl, bias = self._ctrl_view, self._bias_view
+        warnings_before = self._warning_count()
+        for _ in range(self.frame_skip):
+            # qfrc_bias is current: mj_forward (reset) or mj_step1 (previous substep) ran last.
+            # The motors are ctrllimited, so MuJoCo clips the sum to the torque limits.
+            np.add(torque, bias, out=ctrl)
+            mujoco.mj_step2(model, d)
+            mujoco.mj_step1(model, d)
+        unstable = self._warning_count() > warnings_before or not (
+            np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+        )
+        if unstable:
+            info = self._info(unstable=True)
+            return self._get_obs(), UNSTABLE_REWARD, True, truncated, info
+
+        terms = RewardTerms.from_state(self._task_state(torque))
+        reward = reward_from_terms(terms, self.reward_type, last_step=truncated)
+        success = truncated and terms.success()
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), reward, False, truncated, self._info(terms, is_success=success)
+
+    def render(self) -> np.ndarray | None:
+        """Render the current frame according to ``render_mode``."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; nothing to render")
+            return None
+        return self.mujoco_renderer.render(self.render_mode)
+
+    def close(self) -> None:
+        if self.mujoco_renderer is not None:
+            self.mujoco_renderer.close()

@@ -1,0 +1,16 @@
+"""ProDMP: phase, basis and primitive, plus its TensorDict module face."""
+
+from torchrl_tce.modules.prodmp.basis import NormalizedRBFBasis, ProDMPBasis, cumulative_trapezoid
+from torchrl_tce.modules.prodmp.phase import ExpDecayPhase
+from torchrl_tce.modules.prodmp.primitive import LinearMap, ProDMP
+from torchrl_tce.modules.prodmp.tensordict_module import ProDMPModule
+
+__all__ = [
+    "ExpDecayPhase",
+    "LinearMap",
+    "NormalizedRBFBasis",
+    "ProDMP",
+    "ProDMPBasis",
+    "ProDMPModule",
+    "cumulative_trapezoid",
+]
