@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Sets up the environment (first run only) and runs the main job.
-# For now: the ProDMP demo, which writes a plot of sampled trajectories to outputs/.
+# Sets up the environment (first run only) and runs the main job: TCE training on the default
+# task (Meta-World reach-v3, configs/tce_metaworld_reach.yaml). Extra arguments are config
+# overrides, e.g. `bash scripts/run_main.sh train.total_env_steps=200000 seed=1`.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$root/scripts/setup_env.sh"
 cd "$root"
-exec "${TCE_VENV:-$root/.venv}/bin/python" -m torchrl_tce.demos.prodmp_samples "$@"
+exec "${TCE_VENV:-$root/.venv}/bin/python" -m torchrl_tce.train --config configs/tce_metaworld_reach.yaml "$@"

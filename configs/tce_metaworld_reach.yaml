@@ -1,0 +1,39 @@
+# Fast default: TCE on Meta-World reach-v3 (reference Meta-World hyperparameters, DESIGN.md §6).
+experiment: tce_metaworld_reach
+seed: 0
+env:
+  name: metaworld/reach-v3
+  num_workers: 2
+mp:
+  num_basis: 8
+  tau: 5.0
+  alpha_phase: 3.0
+  alpha: 10.0
+  basis_bandwidth_factor: 5.0
+  weights_scale: 0.1
+  goal_scale: 0.1
+  auto_scale_basis: true
+  relative_goal: true
+policy:
+  hidden: [128, 128]
+  lr: 3.0e-4
+  epochs: 50
+critic:
+  hidden: [128, 128]
+  lr: 3.0e-4
+  epochs: 50
+projection:
+  name: kl
+  eps_mean: 0.005
+  eps_cov: 5.0e-4
+  trust_region_coef: 1.0
+segments:
+  num_boundaries: 25
+train:
+  total_env_steps: 1000000
+  episodes_per_iter: 16
+eval:
+  every_iters: 10
+  episodes: 10
+log:
+  checkpoint_every_iters: 10

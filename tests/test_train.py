@@ -1,0 +1,107 @@
+"""The TCE training loop end to end: workers, checkpoints, resume, config errors, learning."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from torchrl_tce.train import main as train_main
+from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
+from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic
+
+POINT_MASS = "configs/tce_point_mass.yaml"
+
+
+def config(tmp_path, *overrides):
+    return load_config(POINT_MASS, [f"log.out_dir={tmp_path}", "log.progress_bar=false", *overrides])
+
+
+def read_history(path):
+    with open(path) as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_two_workers_checkpoint_and_resume(tmp_path):
+    cfg = config(tmp_path, "env.num_workers=2", "train.episodes_per_iter=8",
+                 "train.total_env_steps=1200", "policy.epochs=2", "critic.epochs=2",
+                 "eval.every_iters=2", "eval.episodes=2", "log.checkpoint_every_iters=1")
+    trainer = TCETrainer(cfg)
+    history = trainer.train()
+    assert [row["iteration"] for row in history] == [1, 2, 3]
+    assert history[-1]["env_steps"] == 3 * 8 * 50
+    assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
+    saved = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert saved["iteration"] == 3 and saved["env_steps"] == 1200
+    rows = read_history(tmp_path / "history.csv")
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert rows[1]["eval_success"] != "" and rows[0]["eval_success"] == ""
+    first_weights = {k: v.clone() for k, v in trainer.policy_net.state_dict().items()}
+
+    # a new process (trainer) continues the run with a larger budget
+    resumed = TCETrainer(config(tmp_path, "env.num_workers=2", "train.episodes_per_iter=8",
+                                "train.total_env_steps=2000", "policy.epochs=2", "critic.epochs=2",
+                                "eval.every_iters=2", "eval.episodes=2", "resume=true"))
+    assert resumed.iteration == 3
+    for key, value in resumed.policy_net.state_dict().items():
+        torch.testing.assert_close(value, first_weights[key])
+    history = resumed.train()
+    assert [row["iteration"] for row in history] == [1, 2, 3, 4, 5]
+    assert history[:3] == saved["history"]
+    assert [int(r["iteration"]) for r in read_history(tmp_path / "history.csv")] == [1, 2, 3, 4, 5]
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    save_atomic({"iteration": 1}, path)
+
+    def broken_save(obj, handle):
+        handle.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        save_atomic({"iteration": 2}, path)
+    monkeypatch.undo()
+    assert load_checkpoint(path) == {"iteration": 1}
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
+
+
+@pytest.mark.parametrize("override, field", [
+    ("train.episodes_per_iter=0", "train.episodes_per_iter"),
+    ("policy.lr=-1", "policy.lr"),
+    ("projection.eps_mean=0", "projection.eps_mean"),
+    ("critic.activation=sigmoid", "critic.activation"),
+    ("env.num_workers=3", "train.episodes_per_iter"),
+    ("advantage.gamma=1.5", "advantage.gamma"),
+    ("policy.lr=fast", "policy.lr"),
+    ("log.logger=mlflow", "log.logger"),
+])
+def test_config_errors_name_the_field(tmp_path, override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        config(tmp_path, override)
+
+
+def test_cli_reports_config_errors(tmp_path, capsys):
+    assert train_main(["--config", POINT_MASS, "policy.epochs=-3"]) == 2
+    assert "policy.epochs" in capsys.readouterr().err
+    assert train_main(["--config", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_unknown_task_is_rejected(tmp_path):
+    with pytest.raises(ValueError, match="point_mas"):
+        TCETrainer(config(tmp_path, "env.name=toy/point_mas"))
+
+
+@pytest.mark.slow
+def test_tce_learns_point_mass(tmp_path):
+    """Deterministic return on the same 32 goals before and after a CI-sized run (24k steps)."""
+    cfg = config(tmp_path, "train.total_env_steps=24000", "eval.every_iters=0", "seed=3")
+    trainer = TCETrainer(cfg)
+    before_success, before = trainer.evaluate(episodes=32, seed=123)
+    trainer.train()
+    after_success, after = trainer.evaluate(episodes=32, seed=123)
+    # returns are sums of -distance over 50 steps; the initial policy stays near the start
+    assert after > before + 5.0, (before, after)
+    assert after_success >= before_success

@@ -1,0 +1,49 @@
+"""Episodic robot tasks: trajectory-tracking execution, box pushing and Meta-World.
+
+Entry points: :func:`make_env` (TorchRL env, ``mode="episodic"`` or ``"step"``),
+:func:`make_task` (the step-based gymnasium task), :func:`list_tasks`.
+
+Example:
+    >>> from torchrl_tce.envs import make_env
+    >>> env = make_env("metaworld/reach-v3", seed=0)
+    >>> sorted(env.action_keys)
+    [('action', 'pos'), ('action', 'vel')]
+"""
+
+from torchrl_tce.envs.episodic import STEP_INFO_KEYS, TrajectoryTrackingEnv
+from torchrl_tce.envs.make import (
+    STEP_INFO_FLAGS,
+    StepInfoWrapper,
+    list_tasks,
+    make_env,
+    make_step_env,
+    make_task,
+)
+from torchrl_tce.envs.metaworld_tasks import METAWORLD_TASK_NAMES, MetaWorldTask
+from torchrl_tce.envs.protocol import DEFAULT_FAILURE_PENALTY, TrackableTask, check_trackable
+from torchrl_tce.envs.torchrl_env import EpisodicEnv
+from torchrl_tce.envs.toy import PointMassTask
+
+try:  # registers the box pushing gymnasium ids; the package may not exist yet
+    from torchrl_tce.envs import box_pushing  # noqa: F401
+except ImportError as _err:  # pragma: no cover
+    if getattr(_err, "name", None) != "torchrl_tce.envs.box_pushing":
+        raise
+
+__all__ = [
+    "DEFAULT_FAILURE_PENALTY",
+    "METAWORLD_TASK_NAMES",
+    "STEP_INFO_FLAGS",
+    "STEP_INFO_KEYS",
+    "EpisodicEnv",
+    "MetaWorldTask",
+    "PointMassTask",
+    "StepInfoWrapper",
+    "TrackableTask",
+    "TrajectoryTrackingEnv",
+    "check_trackable",
+    "list_tasks",
+    "make_env",
+    "make_step_env",
+    "make_task",
+]

@@ -1,0 +1,251 @@
+"""Trajectory-tracking execution: one whole desired trajectory per action, one episode per step.
+
+:class:`TrajectoryTrackingEnv` wraps any trackable task (:mod:`torchrl_tce.envs.protocol`)
+and runs the task's low-level controller over the full desired trajectory inside the
+calling process, so one ``step()`` returns the complete episode as one transition.
+
+Time convention (DESIGN.md section 4): with the boundary condition at ``t0 = init_time``,
+row ``k`` of the desired trajectory is the state wanted at ``t_k = t0 + (k + 1) * dt``,
+i.e. at the end of control step ``k``; the controller of step ``k`` tracks row ``k``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from torchrl_tce.envs.protocol import DEFAULT_FAILURE_PENALTY, check_trackable
+
+STEP_INFO_KEYS = (
+    "step_obs",
+    "step_reward",
+    "step_terminated",
+    "step_truncated",
+    "step_valid",
+    "executed_pos",
+    "executed_vel",
+)
+"""Per-step entries of the episode ``info`` (leading dimension ``T``, ``T + 1`` for ``step_obs``)."""
+
+
+class TrajectoryTrackingEnv(gym.Wrapper):
+    """Execute a whole desired trajectory per ``step()`` with the task's own controller.
+
+    Reset returns the context observation (``obs[task.context_mask]``) and an ``info`` with
+    the boundary condition ``init_time`` (0.0), ``init_pos`` [D], ``init_vel`` [D] and the
+    full reset observation ``observation``.
+
+    The action is the desired trajectory: a mapping with ``"pos"`` and ``"vel"`` arrays of
+    shape [T, D] (or a ``(pos, vel)`` pair). ``step()`` tracks it until the task terminates
+    or truncates, or all ``T`` rows are used, and returns ``(context, episode_return,
+    terminated, truncated, info)``; the episode is always over afterwards. ``info`` holds
+
+    - ``step_obs`` [T + 1, obs_dim]: the observation before the first step, then after each
+      step; ``step_reward``, ``step_terminated``, ``step_truncated``, ``step_valid`` [T];
+      ``executed_pos``, ``executed_vel`` [T, D] (the task's ``current_pos``/``current_vel``
+      after each step). Entries after the last valid step are invalid (``step_valid`` False):
+      rewards and flags are zero, states repeat the last valid state.
+    - ``success`` / ``is_success`` (the task's success at the last valid step), ``unstable``,
+      ``invalid_action``, ``episode_length`` (number of valid steps).
+
+    Failures never reach the simulator's internals: a trajectory of the wrong shape raises a
+    ``ValueError``; a non-finite trajectory is not simulated and yields a one-step episode
+    with reward ``failure_penalty`` and ``invalid_action=True``; a step whose reward or
+    observation is not finite, or that raises ``mujoco.FatalError``, ends the episode with
+    the penalty and ``unstable=True`` (tasks may also flag ``info["unstable"]`` themselves).
+
+    Args:
+        task: a trackable task (gymnasium env following :mod:`torchrl_tce.envs.protocol`).
+        failure_penalty: reward of a failed episode's last step; defaults to the task's
+            ``failure_penalty`` attribute, else :data:`DEFAULT_FAILURE_PENALTY`.
+
+    Example:
+        >>> import numpy as np
+        >>> from torchrl_tce.envs.toy import PointMassTask
+        >>> env = TrajectoryTrackingEnv(PointMassTask(num_dof=2, max_episode_steps=50))
+        >>> context, info = env.reset(seed=0)
+        >>> pos = np.zeros((50, 2)); vel = np.zeros((50, 2))
+        >>> context, ret, terminated, truncated, info = env.step({"pos": pos, "vel": vel})
+        >>> info["step_obs"].shape, bool(np.isclose(info["step_reward"].sum(), ret))
+        ((51, 6), True)
+    """
+
+    def __init__(self, task: gym.Env, failure_penalty: float | None = None) -> None:
+        check_trackable(task)
+        super().__init__(task)
+        self.horizon = int(task.max_episode_steps)
+        self.num_dof = int(task.num_dof)
+        self.dt = float(task.dt)
+        obs_shape = task.observation_space.shape
+        if obs_shape is None or len(obs_shape) != 1:
+            raise ValueError(f"task observation_space must be 1-D, got shape {obs_shape}")
+        self.obs_dim = int(obs_shape[0])
+        self.context_mask = np.asarray(task.context_mask, dtype=bool)
+        if self.context_mask.shape != (self.obs_dim,):
+            raise ValueError(
+                f"task context_mask must have shape ({self.obs_dim},), got {self.context_mask.shape}"
+            )
+        if failure_penalty is None:
+            failure_penalty = getattr(task, "failure_penalty", DEFAULT_FAILURE_PENALTY)
+        self.failure_penalty = float(failure_penalty)
+        traj_box = gym.spaces.Box(-np.inf, np.inf, (self.horizon, self.num_dof), np.float64)
+        self.action_space = gym.spaces.Dict({"pos": traj_box, "vel": traj_box})
+        self.observation_space = gym.spaces.Box(
+            -np.inf, np.inf, (int(self.context_mask.sum()),), np.float64
+        )
+        self._reset_obs: np.ndarray | None = None
+        self._init_pos = np.zeros(self.num_dof)
+        self._init_vel = np.zeros(self.num_dof)
+
+    @property
+    def task(self) -> gym.Env:
+        """The wrapped trackable task."""
+        return self.env
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, task_info = self.env.reset(seed=seed, options=options)
+        obs = np.asarray(obs, dtype=np.float64)
+        self._reset_obs = obs
+        info = dict(task_info)
+        info["observation"] = obs.copy()
+        info["init_time"] = 0.0
+        self._init_pos = np.asarray(self.env.current_pos, dtype=np.float64)
+        self._init_vel = np.asarray(self.env.current_vel, dtype=np.float64)
+        info["init_pos"] = self._init_pos.copy()
+        info["init_vel"] = self._init_vel.copy()
+        return obs[self.context_mask], info
+
+    def _parse_action(self, action: Any) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(action, Mapping):
+            missing = [key for key in ("pos", "vel") if key not in action]
+            if missing:
+                raise ValueError(f"trajectory action lacks key(s) {missing}; needs 'pos' and 'vel'")
+            pos, vel = action["pos"], action["vel"]
+        elif isinstance(action, (tuple, list)) and len(action) == 2:
+            pos, vel = action
+        else:
+            raise TypeError(
+                "action must be a mapping with 'pos' and 'vel' arrays or a (pos, vel) pair, "
+                f"got {type(action).__name__}"
+            )
+        expected = (self.horizon, self.num_dof)
+        parsed = []
+        for name, value in (("pos", pos), ("vel", vel)):
+            array = np.asarray(value, dtype=np.float64)
+            if array.shape != expected:
+                raise ValueError(
+                    f"desired trajectory {name!r} must have shape {expected} (T, D), "
+                    f"got {array.shape}"
+                )
+            parsed.append(array)
+        return parsed[0], parsed[1]
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._reset_obs is None:
+            raise RuntimeError(
+                "TrajectoryTrackingEnv.step() needs a reset() first (one episode per step)"
+            )
+        pos, vel = self._parse_action(action)
+        reset_obs, self._reset_obs = self._reset_obs, None
+        T, D = self.horizon, self.num_dof
+        out = {
+            "step_obs": np.empty((T + 1, self.obs_dim)),
+            "step_reward": np.zeros(T),
+            "step_terminated": np.zeros(T, dtype=bool),
+            "step_truncated": np.zeros(T, dtype=bool),
+            "step_valid": np.zeros(T, dtype=bool),
+            "executed_pos": np.empty((T, D)),
+            "executed_vel": np.empty((T, D)),
+        }
+        out["step_obs"][0] = reset_obs
+        if np.isfinite(pos).all() and np.isfinite(vel).all():
+            length, unstable, last_info = self._track(pos, vel, out)
+            invalid = bool(last_info.get("invalid_action", False))
+        else:
+            length, unstable, last_info = self._reject(out)
+            invalid = True
+        out["step_valid"][:length] = True
+        # invalid tail: repeat the last valid state so that downstream code sees finite values
+        out["step_obs"][length + 1 :] = out["step_obs"][length]
+        out["executed_pos"][length:] = out["executed_pos"][length - 1]
+        out["executed_vel"][length:] = out["executed_vel"][length - 1]
+        terminated = bool(out["step_terminated"][:length].any())
+        success = bool(last_info.get("is_success", last_info.get("success", False)))
+        info = dict(out)
+        info.update(
+            success=success,
+            is_success=success,
+            unstable=unstable,
+            invalid_action=invalid,
+            episode_length=length,
+        )
+        context = out["step_obs"][length][self.context_mask]
+        episode_return = float(out["step_reward"].sum())
+        return context, episode_return, terminated, not terminated, info
+
+    def _reject(self, out: dict[str, np.ndarray]) -> tuple[int, bool, dict[str, Any]]:
+        """A non-finite trajectory: a one-step, penalised episode without simulation."""
+        out["step_obs"][1] = out["step_obs"][0]
+        out["step_reward"][0] = self.failure_penalty
+        out["step_terminated"][0] = True
+        out["executed_pos"][0] = self._init_pos
+        out["executed_vel"][0] = self._init_vel
+        return 1, False, {"is_success": False}
+
+    def _track(
+        self, pos: np.ndarray, vel: np.ndarray, out: dict[str, np.ndarray]
+    ) -> tuple[int, bool, dict[str, Any]]:
+        task = self.env
+        step_obs, rewards = out["step_obs"], out["step_reward"]
+        terminated_flags, truncated_flags = out["step_terminated"], out["step_truncated"]
+        executed_pos, executed_vel = out["executed_pos"], out["executed_vel"]
+        tracking_action, task_step = task.tracking_action, task.step
+        info: dict[str, Any] = {}
+        length, crashed = self.horizon, False
+        # The loop only records: finiteness is checked once, vectorised, afterwards. A state
+        # that turned non-finite is cut there; simulating on from it cannot change the
+        # recorded prefix, and MuJoCo tasks flag (and end on) instability themselves.
+        for k in range(self.horizon):
+            try:
+                obs, reward, terminated, truncated, info = task_step(
+                    tracking_action(pos[k], vel[k])
+                )
+            except mujoco.FatalError:
+                length, crashed = k + 1, True
+                break
+            step_obs[k + 1] = obs
+            rewards[k] = reward
+            executed_pos[k] = task.current_pos
+            executed_vel[k] = task.current_vel
+            if terminated or truncated:
+                terminated_flags[k] = terminated
+                truncated_flags[k] = truncated
+                length = k + 1
+                break
+        unstable = crashed or bool(info.get("unstable", False))
+        finite = np.isfinite(rewards[:length]) & np.isfinite(step_obs[1 : length + 1]).all(axis=1)
+        finite &= np.isfinite(executed_pos[:length]).all(axis=1)
+        finite &= np.isfinite(executed_vel[:length]).all(axis=1)
+        if crashed:
+            finite[length - 1] = False
+        if unstable or not finite.all():
+            last = length - 1 if finite.all() else int(np.argmin(finite))
+            unstable, length = True, last + 1
+            # a step the task flagged itself carries the task's penalty; else ours
+            if not finite[last]:
+                rewards[last] = self.failure_penalty
+            step_obs[length] = step_obs[last]
+            executed_pos[last] = executed_pos[last - 1] if last else self._init_pos
+            executed_vel[last] = executed_vel[last - 1] if last else self._init_vel
+            rewards[length:] = 0.0
+            terminated_flags[:] = False
+            truncated_flags[:] = False
+            terminated_flags[last] = True
+            info = {"is_success": False}
+        return length, unstable, info

@@ -1,0 +1,209 @@
+"""Task registry and the TorchRL entry point :func:`make_env`."""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torchrl.data import Categorical, Composite
+from torchrl.envs import EnvBase
+from torchrl.envs.gym_like import default_info_dict_reader
+from torchrl.envs.libs.gym import GymWrapper
+
+from torchrl_tce.envs.episodic import TrajectoryTrackingEnv
+from torchrl_tce.envs.metaworld_tasks import METAWORLD_TASK_NAMES, MetaWorldTask
+from torchrl_tce.envs.torchrl_env import EpisodicEnv
+from torchrl_tce.envs.toy import PointMassTask
+
+STEP_INFO_FLAGS = ("is_success", "unstable", "invalid_action")
+"""Boolean step-info entries exposed by the step-based TorchRL envs."""
+
+_BOX_PUSHING_REWARDS = {
+    "dense": "dense",
+    "temporal_sparse": "temporal_sparse",
+    "temporal_spatial_sparse": "temporal_spatial_sparse",
+}
+
+
+def _box_pushing_factory(reward_type: str, random_init: bool) -> Callable[..., gym.Env]:
+    def factory(**kwargs: Any) -> gym.Env:
+        try:
+            from torchrl_tce.envs.box_pushing import BoxPushingEnv
+        except ImportError as err:  # pragma: no cover - only before box pushing exists
+            raise ImportError("box pushing tasks need torchrl_tce.envs.box_pushing") from err
+        return BoxPushingEnv(reward_type=reward_type, random_init=random_init, **kwargs)
+
+    return factory
+
+
+def _metaworld_factory(task_name: str) -> Callable[..., gym.Env]:
+    def factory(**kwargs: Any) -> gym.Env:
+        return MetaWorldTask(task_name, **kwargs)
+
+    return factory
+
+
+def _registry() -> dict[str, Callable[..., gym.Env]]:
+    tasks: dict[str, Callable[..., gym.Env]] = {}
+    for suffix, reward_type in _BOX_PUSHING_REWARDS.items():
+        tasks[f"box_pushing_{suffix}"] = _box_pushing_factory(reward_type, False)
+        tasks[f"box_pushing_random_init_{suffix}"] = _box_pushing_factory(reward_type, True)
+    for name in METAWORLD_TASK_NAMES:
+        tasks[f"metaworld/{name}"] = _metaworld_factory(name)
+    tasks["toy/point_mass"] = PointMassTask
+    return tasks
+
+
+_TASKS = _registry()
+
+
+def list_tasks(prefix: str = "") -> list[str]:
+    """Names accepted by :func:`make_task` and :func:`make_env`, sorted.
+
+    Args:
+        prefix: keep only names starting with it (e.g. ``"metaworld/"``).
+
+    Example:
+        >>> len(list_tasks("metaworld/"))
+        50
+        >>> "box_pushing_dense" in list_tasks()
+        True
+    """
+    return sorted(name for name in _TASKS if name.startswith(prefix))
+
+
+def make_task(name: str, **task_kwargs: Any) -> gym.Env:
+    """Build the step-based trackable task (a gymnasium env, one control step per step).
+
+    Args:
+        name: a task name from :func:`list_tasks`.
+        **task_kwargs: passed to the task constructor (e.g. ``render_mode``).
+
+    Raises:
+        ValueError: for an unknown name, listing close matches.
+
+    Example:
+        >>> task = make_task("metaworld/reach-v3")
+        >>> task.num_dof, task.max_episode_steps
+        (4, 500)
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"task name must be a str, got {type(name).__name__}")
+    try:
+        factory = _TASKS[name]
+    except KeyError:
+        close = difflib.get_close_matches(name, list(_TASKS), n=5, cutoff=0.5)
+        raise ValueError(
+            f"unknown task name {name!r}; close matches: {close}. See list_tasks()."
+        ) from None
+    return factory(**task_kwargs)
+
+
+class StepInfoWrapper(gym.Wrapper):
+    """Step-based view of a trackable task for :class:`~torchrl.envs.GymWrapper`.
+
+    Casts observations to float32 (unbounded spec), always provides the boolean info entries of
+    :data:`STEP_INFO_FLAGS` (also at reset) and truncates after ``max_episode_steps``.
+
+    Example:
+        >>> env = StepInfoWrapper(PointMassTask())
+        >>> obs, info = env.reset(seed=0)
+        >>> obs.dtype, sorted(info)
+        (dtype('float32'), ['invalid_action', 'is_success', 'unstable'])
+    """
+
+    def __init__(self, task: gym.Env) -> None:
+        super().__init__(task)
+        # unbounded: float32 rounding of values on a float64 bound would leave the box
+        self.observation_space = gym.spaces.Box(
+            -np.inf, np.inf, task.observation_space.shape, np.float32
+        )
+        self.max_episode_steps = int(task.max_episode_steps)
+        self._steps = 0
+
+    @staticmethod
+    def _flags(info: dict[str, Any]) -> dict[str, Any]:
+        return {key: np.bool_(bool(info.get(key, False))) for key in STEP_INFO_FLAGS}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._steps = 0
+        return np.asarray(obs, np.float32), self._flags(info)
+
+    def step(self, action: np.ndarray):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._steps += 1
+        truncated = bool(truncated) or self._steps >= self.max_episode_steps
+        return (
+            np.asarray(obs, np.float32),
+            float(reward),
+            bool(terminated),
+            truncated,
+            self._flags(info),
+        )
+
+
+def make_step_env(
+    name: str, device: str | torch.device = "cpu", seed: int | None = None, **task_kwargs: Any
+) -> EnvBase:
+    """TorchRL env of the step-based task (one control step per env step).
+
+    The step keys are those of :class:`~torchrl.envs.GymWrapper` plus the boolean
+    ``"is_success"``, ``"unstable"`` and ``"invalid_action"`` entries.
+    """
+    env = GymWrapper(StepInfoWrapper(make_task(name, **task_kwargs)), device=device)
+    info_spec = Composite({key: Categorical(2, (), dtype=torch.bool) for key in STEP_INFO_FLAGS})
+    env.set_info_dict_reader(default_info_dict_reader(list(STEP_INFO_FLAGS), spec=info_spec))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def make_env(
+    name: str,
+    mode: Literal["episodic", "step"] = "episodic",
+    device: str | torch.device = "cpu",
+    seed: int | None = None,
+    failure_penalty: float | None = None,
+    **task_kwargs: Any,
+) -> EnvBase:
+    """Build a TorchRL env for a task, episodic (one trajectory per step) or step-based.
+
+    Args:
+        name: a task name from :func:`list_tasks`, e.g. ``"box_pushing_dense"`` or
+            ``"metaworld/reach-v3"``.
+        mode: ``"episodic"`` -> :class:`~torchrl_tce.envs.torchrl_env.EpisodicEnv` (the action
+            is a desired trajectory tracked by the task's controller); ``"step"`` -> the raw
+            task, one control step per env step (:func:`make_step_env`).
+        device: device of the returned tensors.
+        seed: if given, seeds the env (the next reset is reproducible).
+        failure_penalty: episodic mode only, overrides the task's penalty for invalid
+            trajectories and unstable simulations.
+        **task_kwargs: passed to the task constructor.
+
+    Raises:
+        ValueError: for an unknown name (with close matches) or mode.
+
+    Example:
+        >>> env = make_env("metaworld/reach-v3", seed=0)
+        >>> td = env.rand_step(env.reset())
+        >>> td["next", "step", "reward"].shape
+        torch.Size([500, 1])
+    """
+    if mode == "step":
+        if failure_penalty is not None:
+            raise ValueError("failure_penalty applies to mode='episodic' only")
+        return make_step_env(name, device=device, seed=seed, **task_kwargs)
+    if mode != "episodic":
+        raise ValueError(f"mode must be 'episodic' or 'step', got {mode!r}")
+    tracking = TrajectoryTrackingEnv(
+        make_task(name, **task_kwargs), failure_penalty=failure_penalty
+    )
+    env = EpisodicEnv(tracking, device=device)
+    if seed is not None:
+        env.set_seed(seed)
+    return env

@@ -1,0 +1,157 @@
+"""Episodic Gaussian policy over movement-primitive parameters.
+
+context -> MLP -> ``loc`` [P] and ``scale_tril`` [P, P] (full covariance), sampled by a
+:class:`~torchrl.modules.ProbabilisticActor` with a MultivariateNormal, then turned into the
+desired trajectory (the action) by a :class:`~torchrl_tce.modules.ProDMPModule`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torch.distributions import MultivariateNormal
+from torch.nn import functional as F  # noqa: N812
+from torchrl.modules import MLP, ProbabilisticActor
+
+from torchrl_tce.modules.prodmp import ProDMP, ProDMPModule
+
+
+def _inverse_softplus(value: float) -> float:
+    return value + math.log(-math.expm1(-value))
+
+
+class CholeskyHead(nn.Module):
+    """Maps raw values to a Cholesky factor: softplus diagonal + ``min_std``, free lower part."""
+
+    def __init__(self, dim: int, min_std: float, init_std: float) -> None:
+        super().__init__()
+        if not min_std >= 0:
+            raise ValueError(f"min_std must be >= 0, got {min_std}")
+        if not init_std > min_std:
+            raise ValueError(f"init_std must be > min_std, got init_std={init_std}, min_std={min_std}")
+        self.dim = dim
+        self.min_std = float(min_std)
+        self.diag_bias = _inverse_softplus(init_std - min_std)
+        rows, cols = torch.tril_indices(dim, dim, offset=-1)
+        self.register_buffer("rows", rows, persistent=False)
+        self.register_buffer("cols", cols, persistent=False)
+
+    @property
+    def num_raw(self) -> int:
+        return self.dim * (self.dim + 1) // 2
+
+    def forward(self, raw: torch.Tensor) -> torch.Tensor:
+        diag_raw, off = raw[..., : self.dim], raw[..., self.dim :]
+        scale = raw.new_zeros(*raw.shape[:-1], self.dim, self.dim)
+        scale[..., self.rows, self.cols] = off
+        diag = F.softplus(diag_raw + self.diag_bias) + self.min_std
+        return scale + torch.diag_embed(diag)
+
+
+class GaussianMPPolicyNet(nn.Module):
+    """Context -> (loc, scale_tril) of a full-covariance Gaussian over ProDMP parameters.
+
+    Args:
+        context_dim: size of the context observation.
+        num_params: number of MP parameters ``P``.
+        hidden: hidden layer sizes of the mean network.
+        activation: activation class of the MLPs.
+        contextual_cov: if True, the Cholesky factor is an output of the network (from the
+            last hidden layer); otherwise one learned, non-contextual factor shared by all
+            contexts (the TCE default), returned expanded to the batch without a copy.
+        init_std: initial standard deviation of every parameter.
+        min_std: lower bound of the diagonal of the Cholesky factor.
+
+    Example:
+        >>> net = GaussianMPPolicyNet(context_dim=7, num_params=63)
+        >>> loc, scale_tril = net(torch.zeros(5, 7))
+        >>> loc.shape, scale_tril.shape
+        (torch.Size([5, 63]), torch.Size([5, 63, 63]))
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        num_params: int,
+        hidden: Sequence[int] = (128, 128),
+        activation: type[nn.Module] = nn.Tanh,
+        contextual_cov: bool = False,
+        init_std: float = 1.0,
+        min_std: float = 1e-5,
+    ) -> None:
+        super().__init__()
+        for name, value in (("context_dim", context_dim), ("num_params", num_params)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value}")
+        hidden = list(hidden)
+        if not hidden or any(int(h) != h or h < 1 for h in hidden):
+            raise ValueError(f"hidden must be a non-empty list of positive sizes, got {hidden}")
+        self.num_params = int(num_params)
+        self.contextual_cov = bool(contextual_cov)
+        self.chol = CholeskyHead(self.num_params, min_std, init_std)
+        self.body = MLP(in_features=context_dim, out_features=hidden[-1], num_cells=hidden[:-1],
+                        activation_class=activation, activate_last_layer=True)
+        self.mean_head = nn.Linear(hidden[-1], self.num_params)
+        if self.contextual_cov:
+            self.cov_head = nn.Linear(hidden[-1], self.chol.num_raw)
+            nn.init.zeros_(self.cov_head.weight)
+            nn.init.zeros_(self.cov_head.bias)
+        else:
+            self.cov_raw = nn.Parameter(torch.zeros(self.chol.num_raw))
+        nn.init.uniform_(self.mean_head.weight, -1e-3, 1e-3)
+        nn.init.zeros_(self.mean_head.bias)
+
+    def shared_scale_tril(self) -> torch.Tensor:
+        """The non-contextual Cholesky factor ``[P, P]``."""
+        if self.contextual_cov:
+            raise RuntimeError("the covariance is contextual; call the network on a context")
+        return self.chol(self.cov_raw)
+
+    def forward(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        features = self.body(context)
+        loc = self.mean_head(features)
+        if self.contextual_cov:
+            scale_tril = self.chol(self.cov_head(features))
+        else:
+            scale_tril = self.shared_scale_tril().expand(*loc.shape[:-1], -1, -1)
+        return loc, scale_tril
+
+
+def make_mp_actor(
+    net: GaussianMPPolicyNet,
+    prodmp: ProDMP,
+    num_steps: int,
+    context_key: str = "observation",
+    params_key: str = "mp_params",
+    log_prob_key: str = "mp_log_prob",
+    action_keys: Sequence = (("action", "pos"), ("action", "vel")),
+    boundary_keys: Sequence = ("init_time", "init_pos", "init_vel"),
+) -> tuple[ProbabilisticActor, TensorDictSequential]:
+    """Builds the parameter actor and the full policy (actor followed by the ProDMP).
+
+    The actor reads ``context_key`` and writes ``loc``, ``scale_tril``, ``params_key`` and
+    ``log_prob_key``; the policy additionally writes the desired trajectory at
+    ``action_keys``. Under ``ExplorationType.DETERMINISTIC`` the parameters are the mean.
+
+    Returns:
+        ``(actor, policy)``.
+    """
+    if net.num_params != prodmp.num_params:
+        raise ValueError(
+            f"the policy outputs {net.num_params} parameters but the ProDMP takes {prodmp.num_params}"
+        )
+    actor = ProbabilisticActor(
+        TensorDictModule(net, in_keys=[context_key], out_keys=["loc", "scale_tril"]),
+        in_keys=["loc", "scale_tril"],
+        out_keys=[params_key],
+        distribution_class=MultivariateNormal,
+        return_log_prob=True,
+        log_prob_key=log_prob_key,
+    )
+    trajectory = ProDMPModule(prodmp, num_steps=num_steps,
+                              in_keys=[params_key, *boundary_keys], out_keys=list(action_keys))
+    return actor, TensorDictSequential(actor, trajectory)

@@ -1,0 +1,38 @@
+"""Train TCE from a YAML config: ``python -m torchrl_tce.train --config configs/X.yaml [key=value ...]``.
+
+Overrides use dotted keys, e.g. ``train.total_env_steps=200000 env.num_workers=4 seed=3``;
+``resume=true`` continues the run found in ``log.out_dir``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="configs/tce_metaworld_reach.yaml",
+                        help="YAML config (default: %(default)s)")
+    parser.add_argument("overrides", nargs="*", help="key=value overrides")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    trainer = TCETrainer(cfg)
+    history = trainer.train()
+    if history:
+        last = history[-1]
+        evals = [row for row in history if row.get("eval_success") is not None]
+        final = evals[-1] if evals else last
+        print(f"done: {last['env_steps']} env steps, {last['iteration']} iterations, "
+              f"eval success {final.get('eval_success')}, outputs in {trainer.out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
