@@ -15,34 +15,20 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from torchrl_tce.modules import ProDMP
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.prodmp_reference import make_reference  # noqa: E402  (the same oracle as the tests)
+from torchrl_tce.modules import ProDMP  # noqa: E402
+from torchrl_tce.modules.prodmp import PRODMP_PRESETS  # noqa: E402
 
-BOX_PUSHING = dict(num_dof=7, num_basis=8, tau=2.0, alpha_phase=3.0, alpha=10.0,
-                   basis_bandwidth_factor=3.0, weights_scale=0.3, goal_scale=0.3,
-                   auto_scale_basis=True, dt=0.02)
-METAWORLD = dict(num_dof=4, num_basis=8, tau=5.0, alpha_phase=3.0, alpha=10.0,
-                 basis_bandwidth_factor=5.0, weights_scale=0.1, goal_scale=0.1,
-                 auto_scale_basis=True, relative_goal=True, dt=0.0125)
+BOX_PUSHING = dict(PRODMP_PRESETS["box_pushing"])
+METAWORLD = dict(PRODMP_PRESETS["metaworld"])
 F64 = torch.float64
-
-
-def reference(config: dict):
-    from mp_pytorch.basis_gn import ProDMPBasisGenerator
-    from mp_pytorch.mp import ProDMP as ReferenceProDMP
-    from mp_pytorch.phase_gn import ExpDecayPhaseGenerator
-
-    phase = ExpDecayPhaseGenerator(tau=config["tau"], alpha_phase=config["alpha_phase"], dtype=F64)
-    basis = ProDMPBasisGenerator(phase, num_basis=config["num_basis"],
-                                 basis_bandwidth_factor=config["basis_bandwidth_factor"],
-                                 dt=config["dt"], alpha=config["alpha"], dtype=F64)
-    return ReferenceProDMP(basis, num_dof=config["num_dof"], weights_scale=config["weights_scale"],
-                           goal_scale=config["goal_scale"],
-                           auto_scale_basis=config["auto_scale_basis"],
-                           relative_goal=config.get("relative_goal", False), dtype=F64)
 
 
 def timeit(fn, repeats: int, warmup: int = 2) -> float:
@@ -81,7 +67,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     logging.disable(logging.WARNING)  # the reference logs on every construction
     mp, loc, scale_tril, init_time, init_pos, init_vel, times, seg_times = problem()
-    ref = reference(BOX_PUSHING)
+    ref = make_reference(BOX_PUSHING)
     batch, num_segments = seg_times.shape[:2]
     rows = []
 

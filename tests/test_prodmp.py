@@ -10,16 +10,12 @@ from tensordict import TensorDict
 
 from tests.prodmp_reference import make_reference
 from torchrl_tce.modules import ProDMP, ProDMPModule
-from torchrl_tce.modules.prodmp import ProDMPBasis, cumulative_trapezoid
+from torchrl_tce.modules.prodmp import PRODMP_PRESETS, ProDMPBasis, cumulative_trapezoid
 
 F64 = torch.float64
 
-BOX_PUSHING = dict(num_dof=7, num_basis=8, tau=2.0, alpha_phase=3.0, alpha=10.0,
-                   basis_bandwidth_factor=3.0, weights_scale=0.3, goal_scale=0.3,
-                   auto_scale_basis=True, dt=0.02)
-METAWORLD = dict(num_dof=4, num_basis=8, tau=5.0, alpha_phase=3.0, alpha=10.0,
-                 basis_bandwidth_factor=5.0, weights_scale=0.1, goal_scale=0.1,
-                 auto_scale_basis=True, relative_goal=True, dt=0.0125)
+BOX_PUSHING = dict(PRODMP_PRESETS["box_pushing"])
+METAWORLD = dict(PRODMP_PRESETS["metaworld"])
 DELAYED = dict(num_dof=3, num_basis=3, tau=0.8, delay=0.3, alpha_phase=3.0, alpha=25.0,
                basis_bandwidth_factor=3.0, weights_scale=0.7, goal_scale=0.1,
                relative_goal=True, dt=0.008)

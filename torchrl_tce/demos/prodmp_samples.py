@@ -14,14 +14,13 @@ from pathlib import Path
 import torch
 
 from torchrl_tce.modules import ProDMP
+from torchrl_tce.modules.prodmp import PRODMP_PRESETS
 
 
 def sample_trajectories(num_samples: int = 20, seed: int = 0):
     """Box-pushing-sized ProDMP (7 DoF, 8 basis + goal): samples, mean and std of positions."""
     gen = torch.Generator().manual_seed(seed)
-    mp = ProDMP(num_dof=7, num_basis=8, tau=2.0, alpha_phase=3.0, alpha=10.0,
-                basis_bandwidth_factor=3.0, weights_scale=0.3, goal_scale=0.3,
-                auto_scale_basis=True, dt=0.02, dtype=torch.float64)
+    mp = ProDMP(**PRODMP_PRESETS["box_pushing"], dtype=torch.float64)
     n = mp.num_params
     loc = 0.5 * torch.randn(n, generator=gen, dtype=torch.float64)
     a = torch.randn(n, n, generator=gen, dtype=torch.float64)

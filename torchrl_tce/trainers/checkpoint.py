@@ -4,20 +4,21 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import torch
 
 
-def save_atomic(state: dict[str, Any], path: str | Path) -> Path:
-    """Writes ``state`` with :func:`torch.save` to a temporary file, fsyncs, then renames."""
+def _write_atomic(path: str | Path, write: Callable[[IO], None], mode: str) -> Path:
+    """Writes to a temporary file in the same folder, fsyncs, then renames over ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(state, handle)
+        with os.fdopen(fd, mode) as handle:
+            write(handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -25,22 +26,16 @@ def save_atomic(state: dict[str, Any], path: str | Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def save_atomic(state: dict[str, Any], path: str | Path) -> Path:
+    """Saves ``state`` with :func:`torch.save` atomically."""
+    return _write_atomic(path, lambda handle: torch.save(state, handle), "wb")
 
 
 def write_text_atomic(text: str, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Writes ``text`` atomically."""
+    return _write_atomic(path, lambda handle: handle.write(text), "w")
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -2,6 +2,7 @@
 
 from torchrl_tce.modules.prodmp.basis import NormalizedRBFBasis, ProDMPBasis, cumulative_trapezoid
 from torchrl_tce.modules.prodmp.phase import ExpDecayPhase
+from torchrl_tce.modules.prodmp.presets import PRODMP_PRESETS
 from torchrl_tce.modules.prodmp.primitive import LinearMap, ProDMP
 from torchrl_tce.modules.prodmp.tensordict_module import ProDMPModule
 
@@ -9,6 +10,7 @@ __all__ = [
     "ExpDecayPhase",
     "LinearMap",
     "NormalizedRBFBasis",
+    "PRODMP_PRESETS",
     "ProDMP",
     "ProDMPBasis",
     "ProDMPModule",

@@ -469,15 +469,7 @@ class ProDMP(nn.Module):
         """``[*, M, D]`` values -> ``[*, D*M]`` vector ordered DoF-major (event layout of the marginals)."""
         return values.transpose(-1, -2).flatten(-2, -1)
 
-    def forward(
-        self,
-        params: torch.Tensor,
-        init_time: torch.Tensor,
-        init_pos: torch.Tensor,
-        init_vel: torch.Tensor,
-        times: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.trajectory(params, init_time, init_pos, init_vel, times)
+    forward = trajectory
 
     def extra_repr(self) -> str:
         return (
