@@ -17,19 +17,26 @@ problems (forward only):
 The baseline's projected covariances are compared with the batched ones and the largest
 relative difference is printed.
 
-Run: ``python benchmarks/bench_projection.py [--threads 2] [--repeats 20]``
+Run: ``python benchmarks/bench_projection.py [--threads 2] [--repeats 20]`` (``--threads`` sets
+PyTorch's intra-op threads; the SciPy baseline runs with single-threaded OpenBLAS).
 """
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
+import os
 
-import numpy as np
-import scipy.linalg
-import scipy.optimize
-import torch
+# The per-sample baseline works on 63 x 63 matrices, where BLAS threading only adds overhead
+# (and stalls badly on a shared machine): run NumPy/SciPy's OpenBLAS single-threaded.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.linalg  # noqa: E402
+import scipy.optimize  # noqa: E402
+import torch  # noqa: E402
 
 from torchrl_tce.projections import KLProjection, kl_cov, kl_mean
 

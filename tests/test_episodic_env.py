@@ -216,7 +216,7 @@ class TestBoxPushingTracking:
 
     def test_pd_follows_smooth_move(self, env):
         """Stated bound of the reference (soft) gains: a 0.05 rad min-jerk move of every joint
-        over 1.5 s is followed within 0.03 rad (largest error on joints 1 and 3)."""
+        over 1.5 s is followed within 0.03 rad (largest lag on joints 0 and 2, zero-based)."""
         _, info = env.reset(seed=0)
         start = info["init_pos"]
         pos, vel = _min_jerk(100, env.dt, start, start + 0.05, 1.5)

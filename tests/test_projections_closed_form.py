@@ -19,6 +19,15 @@ from torchrl_tce.projections import (
 F64 = torch.float64
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """Tiny matrices: one intra-op thread is faster and robust to a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _problem(batch, n, *, size=0.3, seed=0):
     gen = torch.Generator().manual_seed(seed)
     old_L = random_scale_tril(batch, n, cond=10.0, generator=gen)

@@ -20,6 +20,15 @@ from torchrl_tce.projections.kl_solver import kl_dual_terms, kl_eta_full
 F64 = torch.float64
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """Tiny matrices: one intra-op thread is faster and robust to a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _problem(batch, n, *, cond=10.0, size=0.3, mean_size=0.5, seed=0, dtype=F64, mixed=True):
     gen = torch.Generator().manual_seed(seed)
     old_L = random_scale_tril(batch, n, cond=cond, generator=gen)
@@ -430,3 +439,27 @@ def test_mixed_cholesky_and_qr_rows(monkeypatch):
     monkeypatch.setattr(kl_module, "QR_FALLBACK_COND", float(cond_m.median()))
     mixed = proj(loc, L, old_loc, old_L)
     torch.testing.assert_close(mixed.scale_tril, fast.scale_tril, rtol=1e-10, atol=1e-12)
+
+
+def test_thread_parallel_lapack_calls_match_serial():
+    from torchrl_tce.projections._parallel import MIN_ROWS, batch_parallel
+
+    loc, L, old_loc, old_L = _problem((2 * MIN_ROWS + 3,), 6, size=0.4, seed=110)
+    proj = KLProjection(0.05, 0.01)
+    previous = torch.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 3):
+            torch.set_num_threads(threads)
+            L_in = L.clone().requires_grad_(True)
+            old_in = old_L.clone().requires_grad_(True)
+            res = proj(loc, L_in, old_loc, old_in)
+            grads = torch.autograd.grad(res.scale_tril.square().sum(), (L_in, old_in))
+            results.append((res.scale_tril.detach(), *grads))
+        gram = L @ L.mT
+        torch.set_num_threads(3)
+        torch.testing.assert_close(batch_parallel(torch.linalg.eigvalsh, gram), torch.linalg.eigvalsh(gram))
+    finally:
+        torch.set_num_threads(previous)
+    for serial, parallel in zip(*results):
+        torch.testing.assert_close(parallel, serial, rtol=1e-12, atol=1e-13)

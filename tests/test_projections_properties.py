@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
@@ -12,6 +13,15 @@ from tests.test_projections_helpers import perturb_scale_tril, random_scale_tril
 from torchrl_tce.projections import make_projection
 
 F64 = torch.float64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """Tiny matrices: one intra-op thread is faster and robust to a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
 
 problems = st.fixed_dictionaries(
     {

@@ -9,6 +9,15 @@ factorisation of the index-reversed ``M``) gives the lower-triangular factor dir
     L~ = sqrt(1 + eta) L C^-T,
 
 with no explicit inverse of an ill-conditioned matrix (``M`` has eigenvalues >= 1).
+
+Code paths for full covariances (same result, tested against each other):
+
+- fast path (every projected row has ``cond(M) <= QR_FALLBACK_COND``): one fused autograd
+  Function (:mod:`torchrl_tce.projections.kl_fused`) with a hand-written backward that includes
+  the implicit-function-theorem term of ``eta``;
+- fallback: ``eta`` gets its implicit gradient from
+  :func:`~torchrl_tce.projections.kl_solver.kl_eta_attach` and PyTorch differentiates
+  :func:`kl_projected_scale_tril`, which factors ill-conditioned rows by QR instead of Cholesky.
 """
 
 from __future__ import annotations
@@ -19,8 +28,8 @@ import torch
 from torch import Tensor
 
 from torchrl_tce.projections.base import BaseProjection
-from torchrl_tce.projections.gaussian import kl_cov, log_det, whiten
-from torchrl_tce.projections.kl_fused import kl_cov_projection_fused
+from torchrl_tce.projections.gaussian import kl_cov, log_det
+from torchrl_tce.projections.kl_fused import kl_cov_projection_fused, whiten_rows
 from torchrl_tce.projections.kl_solver import (
     kl_eta_attach,
     kl_eta_diag,
@@ -166,7 +175,7 @@ class KLProjection(BaseProjection):
             lam = (scale / old_scale).square()
             log_lam = 2.0 * (torch.log(scale) - torch.log(old_scale))
             return 0.5 * (lam - 1.0 - log_lam).sum(-1), lam
-        K = whiten(scale, old_scale)
+        K = whiten_rows(scale, old_scale)
         log_ratio = log_det(scale) - log_det(old_scale)
         frob_sq = torch.linalg.vector_norm(K.detach(), dim=(-2, -1)).square()
         return 0.5 * (frob_sq - n - log_ratio.detach()), K

@@ -23,7 +23,45 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["kl_cov_projection_fused"]
+from torchrl_tce.projections._parallel import batch_parallel
+
+__all__ = ["kl_cov_projection_fused", "whiten_rows"]
+
+
+def _solve_lower(A: Tensor, B: Tensor) -> Tensor:
+    return torch.linalg.solve_triangular(A, B, upper=False)
+
+
+def _solve_lower_transposed(A: Tensor, B: Tensor) -> Tensor:
+    return torch.linalg.solve_triangular(A.mT, B, upper=True)
+
+
+class _WhitenRows(torch.autograd.Function):
+    """``K = L_o^-1 L`` for ``[R, n, n]`` factors, with thread-parallel solves on CPU."""
+
+    @staticmethod
+    def forward(ctx, old_L: Tensor, L: Tensor) -> Tensor:  # noqa: D102
+        K = batch_parallel(_solve_lower, old_L, L)
+        ctx.save_for_backward(old_L, K)
+        return K
+
+    @staticmethod
+    def backward(ctx, grad_K: Tensor):  # noqa: D102
+        old_L, K = ctx.saved_tensors
+        grad_L = batch_parallel(_solve_lower_transposed, old_L, grad_K.contiguous())
+        grad_old = -torch.tril(grad_L @ K.mT) if ctx.needs_input_grad[0] else None
+        return grad_old, grad_L
+
+
+def whiten_rows(scale_tril: Tensor, old_scale_tril: Tensor) -> Tensor:
+    """``L_o^-1 L`` row by row (same shapes ``[R, n, n]``); only lower triangles are read.
+
+    Example:
+        >>> whiten_rows(torch.eye(2)[None] * 3.0, torch.eye(2)[None] * 1.5)
+        tensor([[[2., 0.],
+                 [0., 2.]]])
+    """
+    return _WhitenRows.apply(old_scale_tril, scale_tril)
 
 
 def _psi_(W: Tensor) -> Tensor:
@@ -50,7 +88,7 @@ class _FusedKLCovProjection(torch.autograd.Function):
         # so the explicit triangular inverse is accurate and turns every later solve
         # (forward and backward) into a batched matrix product.
         eye = torch.eye(n, dtype=K.dtype, device=K.device).expand_as(K)
-        C_inv = torch.linalg.solve_triangular(chol_rev, eye, upper=False).flip(-2, -1).mT
+        C_inv = batch_parallel(_solve_lower, chol_rev, eye).flip(-2, -1).mT
         C = chol_rev.flip(-2, -1).mT
         P = K @ C_inv
         scale = torch.sqrt(1.0 + eta)
@@ -62,13 +100,13 @@ class _FusedKLCovProjection(torch.autograd.Function):
             - n * torch.log1p(eta)
             - 2.0 * torch.log(diag_P).sum(-1)
         )
-        ctx.save_for_backward(K, out, P, C, C_inv, eta, fprime)
+        ctx.save_for_backward(out, P, C, C_inv, eta, fprime)
         ctx.mark_non_differentiable(kl_after)
         return out, kl_after
 
     @staticmethod
     def backward(ctx, grad_out: Tensor, _grad_kl):  # noqa: D102
-        K, out, P, C, C_inv, eta, fprime = ctx.saved_tensors
+        out, P, C, C_inv, eta, fprime = ctx.saved_tensors
         eta_b = eta[:, None, None]
         grad_out = torch.tril(grad_out)
         C_inv_t = C_inv.mT
@@ -90,11 +128,12 @@ class _FusedKLCovProjection(torch.autograd.Function):
         grad_P.diagonal(dim1=-2, dim2=-1).sub_(weight[:, None] / torch.diagonal(P, dim1=-2, dim2=-1))
         grad_K = grad_P @ C_inv_t
         neg_grad_C_f = (P.mT @ grad_K).tril_()
-        # One Cholesky backward for both paths (M = C^T C): grad_M = C^-1 Psi(grad_C C^T) C^-T.
+        # One Cholesky backward for both paths (M = C^T C): grad_M = C^-1 Psi(grad_C C^T) C^-T,
+        # and dM = eta (dK^T K + K^T dK) adds eta K (grad_M + grad_M^T)
+        # = eta P (Psi + Psi^T) C^-T (as K C^-1 = P).
         neg_psi = _psi_(neg_grad_C_f @ C.mT).add_(neg_psi_out)
-        neg_grad_M = C_inv @ neg_psi @ C_inv_t
-        sym = (neg_grad_M + neg_grad_M.mT).mul_(eta_b)
-        grad_K = torch.baddbmm(grad_K, K, sym, alpha=-1.0)
+        sym = (neg_psi + neg_psi.mT).mul_(eta_b)
+        grad_K = torch.baddbmm(grad_K, P @ sym, C_inv_t, alpha=-1.0)
         return grad_K, grad_L, None, None, None
 
 

@@ -37,6 +37,8 @@ import math
 import torch
 from torch import Tensor
 
+from torchrl_tce.projections._parallel import batch_parallel
+
 __all__ = [
     "KLEtaSolution",
     "solve_kl_eta",
@@ -162,7 +164,7 @@ def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
     K64 = K.to(torch.float64)
     tiny = torch.finfo(torch.float64).tiny
     gram = K64.mT @ K64 if gram is None else gram.to(torch.float64)
-    lam = torch.linalg.eigvalsh(gram).clamp_min(tiny)
+    lam = batch_parallel(torch.linalg.eigvalsh, gram).clamp_min(tiny)
     ill = lam[:, -1] > _SVD_FALLBACK_COND * lam[:, 0]
     if bool(ill.any()):
         idx = ill.nonzero().squeeze(-1)

@@ -21,6 +21,7 @@ def _write_atomic(path: str | Path, write: Callable[[IO], None], mode: str) -> P
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
