@@ -441,8 +441,11 @@ def test_mixed_cholesky_and_qr_rows(monkeypatch):
     torch.testing.assert_close(mixed.scale_tril, fast.scale_tril, rtol=1e-10, atol=1e-12)
 
 
-def test_thread_parallel_lapack_calls_match_serial():
+def test_thread_parallel_lapack_calls_match_serial(monkeypatch):
+    import torchrl_tce.projections._parallel as parallel_module
     from torchrl_tce.projections._parallel import MIN_ROWS, batch_parallel
+
+    monkeypatch.setattr(parallel_module, "ENABLED", True)
 
     loc, L, old_loc, old_L = _problem((2 * MIN_ROWS + 3,), 6, size=0.4, seed=110)
     proj = KLProjection(0.05, 0.01)

@@ -78,7 +78,14 @@ def kl_dual_terms(lam: Tensor, eta: Tensor) -> tuple[Tensor, Tensor]:
     """
     eta_col = eta.unsqueeze(-1)
     d = (lam - 1.0) / (1.0 + eta_col * lam)
-    f = 0.5 * (d - torch.log1p(d)).sum(-1)
+    # log(1 + d) = log(s): log1p(d) is accurate near d = 0, the explicit form
+    # log(1 + eta) + log(lam) - log(1 + eta lam) when lam is tiny (1 + d rounds to 0).
+    log_s = torch.where(
+        d.abs() < 0.5,
+        torch.log1p(d),
+        torch.log1p(eta_col) + torch.log(lam) - torch.log1p(eta_col * lam),
+    )
+    f = 0.5 * (d - log_s).sum(-1)
     fprime = -0.5 * d.square().sum(-1) / (1.0 + eta)
     return f, fprime
 
@@ -138,7 +145,9 @@ def solve_kl_eta(
         todo = todo & ~converged
         # Newton on g(x) = log f(e^x) - log eps: x <- x - g / g', g' = eta f' / f.
         step = (torch.log(f) - log_eps) * f / (eta * fp)
-        proposal = eta * torch.exp(-step.clamp(-50.0, 50.0))
+        # A Newton step changes eta by at most a factor e^10 (f is flat in log eta when a tiny
+        # eigenvalue dominates, which would otherwise overshoot to overflow).
+        proposal = (eta * torch.exp(-step.clamp(-10.0, 10.0))).clamp_max(1e200)
         inside = torch.isfinite(proposal) & (proposal > lo) & (proposal < hi)
         fallback = torch.where(
             torch.isinf(hi),
@@ -146,6 +155,11 @@ def solve_kl_eta(
             torch.where(lo > 0, torch.sqrt(lo * hi), 0.5 * hi),
         )
         eta = torch.where(todo, torch.where(inside, proposal, fallback), eta)
+    if bool(todo.any()):
+        # Not converged within max_iter: return the feasible end of the bracket.
+        eta = torch.where(todo & torch.isfinite(hi), hi, eta)
+        _, fp = kl_dual_terms(lam, eta)
+        fprime = torch.where(todo, fp, fprime)
     return KLEtaSolution(eta, fprime, iterations)
 
 
@@ -187,13 +201,19 @@ def _eta_grad_full(K: Tensor, eta: Tensor, fprime: Tensor, grad_eta: Tensor) -> 
     """``grad_eta * d eta / dK`` by the implicit function theorem (lower triangle only)."""
     active = eta > 0
     eta_b = eta[:, None, None]
-    M = K.mT @ K * eta_b
-    M.diagonal(dim1=-2, dim2=-1).add_(1.0)
-    chol_M = torch.linalg.cholesky(M)
+    # M = I + eta K^T K = R^T R from a QR of [I; sqrt(eta) K] (no squared condition number;
+    # this path also serves the ill-conditioned rows).
+    eye = torch.eye(K.shape[-1], dtype=K.dtype, device=K.device).expand_as(K)
+    R = torch.linalg.qr(torch.cat([eye, torch.sqrt(eta_b) * K], dim=-2), mode="r").R
+
+    def solve_M(B: Tensor) -> Tensor:
+        tmp = torch.linalg.solve_triangular(R.mT, B, upper=False)
+        return torch.linalg.solve_triangular(R, tmp, upper=True)
+
     # df/dK = (K - K^-T) M^-2 = (1 + eta) K M^-2 + eta K M^-1 - K^-T. Only the lower
     # triangle matters (K is lower triangular), and tril(K^-T) = diag(1 / diag K).
-    K_Minv = torch.cholesky_solve(K.mT, chol_M)  # (K M^-1)^T
-    K_Minv2 = torch.cholesky_solve(K_Minv, chol_M)  # (K M^-2)^T
+    K_Minv = solve_M(K.mT)  # (K M^-1)^T
+    K_Minv2 = solve_M(K_Minv)  # (K M^-2)^T
     df_dK = torch.tril(((1.0 + eta_b) * K_Minv2 + eta_b * K_Minv).mT)
     df_dK.diagonal(dim1=-2, dim2=-1).sub_(1.0 / torch.diagonal(K, dim1=-2, dim2=-1))
     safe_fprime = torch.where(active, fprime, torch.ones_like(fprime))

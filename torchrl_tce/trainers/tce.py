@@ -114,7 +114,7 @@ class TCETrainer:
         projection = make_projection(pj.name, eps_mean=pj.eps_mean, eps_cov=pj.eps_cov,
                                      trust_region_coef=pj.trust_region_coef)
         self.loss = TCELoss(
-            self.actor.module[0] if hasattr(self.actor, "module") else self.actor,
+            self.actor.module[0],  # the TensorDictModule writing loc / scale_tril
             self.critic, self.prodmp, projection,
             entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg,
         )
