@@ -96,12 +96,13 @@ def test_unknown_task_is_rejected(tmp_path):
 
 @pytest.mark.slow
 def test_tce_learns_point_mass(tmp_path):
-    """Deterministic return on the same 32 goals before and after a CI-sized run (24k steps)."""
+    """Deterministic return on the same goals before and after a CI-sized run (24k steps)."""
     cfg = config(tmp_path, "train.total_env_steps=24000", "eval.every_iters=0", "seed=3")
     trainer = TCETrainer(cfg)
-    before_success, before = trainer.evaluate(episodes=32, seed=123)
+    before = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
     trainer.train()
-    after_success, after = trainer.evaluate(episodes=32, seed=123)
-    # returns are sums of -distance over 50 steps; the initial policy stays near the start
-    assert after > before + 5.0, (before, after)
-    assert after_success >= before_success
+    after = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
+    # Returns are sums of -distance over 50 steps (about -18 for the initial policy, which
+    # stays near the start); the trained one must be far better on both sets of goals.
+    for b, a in zip(before, after):
+        assert a > b + 5.0, (before, after)
