@@ -16,14 +16,7 @@ from torch.distributions import MultivariateNormal, Normal, kl_divergence
 from torchrl_tce.projections import gaussian_entropy, kl_cov, kl_mean
 from torchrl_tce.projections import kl_divergence as kl_full
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny matrices: one intra-op thread is faster and robust to a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 # ----------------------------------------------------------------------------- helpers
 

@@ -20,13 +20,7 @@ from torchrl_tce.projections.kl_solver import kl_dual_terms, kl_eta_full
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny matrices: one intra-op thread is faster and robust to a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def _problem(batch, n, *, cond=10.0, size=0.3, mean_size=0.5, seed=0, dtype=F64, mixed=True):
