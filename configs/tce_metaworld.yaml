@@ -1,4 +1,4 @@
-# TCE on a Meta-World v3 task (set env.name=metaworld/<task>-v3) (reference Meta-World hyperparameters, DESIGN.md §6).
+# TCE on any Meta-World v3 task (override env.name=metaworld/<task>-v3); reference Meta-World hyperparameters (DESIGN.md §6).
 experiment: tce_metaworld
 seed: 0
 env:
