@@ -7,9 +7,10 @@ import pytest
 import scipy.linalg
 import torch
 
-from tests.test_projections_helpers import perturb_scale_tril, random_scale_tril
+from tests.test_projections_helpers import random_problem, random_scale_tril
 from torchrl_tce.projections import (
     FrobeniusProjection,
+    KLProjection,
     W2Projection,
     frobenius_cov_distance,
     sqrtm_spd,
@@ -22,18 +23,8 @@ F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("single_thread")
 
 
-def _problem(batch, n, *, size=0.3, seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    old_L = random_scale_tril(batch, n, cond=10.0, generator=gen)
-    row = 2.0 * torch.rand(*batch, 1, 1, generator=gen, dtype=F64)
-    L = perturb_scale_tril(old_L, size * row, generator=gen)
-    old_loc = torch.randn(*batch, n, generator=gen, dtype=F64)
-    loc = old_loc + 0.5 * row[..., 0] * torch.randn(*batch, n, generator=gen, dtype=F64)
-    return loc, L, old_loc, old_L
-
-
 def test_frobenius_matches_numpy_closed_form():
-    loc, L, old_loc, old_L = _problem((16,), 4, seed=1)
+    loc, L, old_loc, old_L = random_problem((16,), 4, seed=1)
     eps_mean, eps_cov = 0.1, 0.01
     res = FrobeniusProjection(eps_mean, eps_cov)(loc, L, old_loc, old_L)
     active = 0
@@ -65,7 +56,7 @@ def _np_sqrtm(sigma):
 
 @pytest.mark.parametrize("scale_prec", [True, False])
 def test_w2_matches_scipy_sqrtm_closed_form(scale_prec):
-    loc, L, old_loc, old_L = _problem((16,), 4, seed=2)
+    loc, L, old_loc, old_L = random_problem((16,), 4, seed=2)
     eps_mean, eps_cov = 0.1, 0.01
     res = W2Projection(eps_mean, eps_cov, scale_prec=scale_prec)(loc, L, old_loc, old_L)
     active = 0
@@ -96,7 +87,7 @@ def test_w2_matches_scipy_sqrtm_closed_form(scale_prec):
 @pytest.mark.parametrize("cls", [FrobeniusProjection, W2Projection])
 @pytest.mark.parametrize("diagonal", [False, True])
 def test_bounds_hold_with_equality(cls, diagonal):
-    loc, L, old_loc, old_L = _problem((32,), 6, seed=3)
+    loc, L, old_loc, old_L = random_problem((32,), 6, seed=3)
     if diagonal:
         L, old_L = torch.diagonal(L, dim1=-2, dim2=-1), torch.diagonal(old_L, dim1=-2, dim2=-1)
     proj = cls(0.1, 0.01, diagonal=diagonal)
@@ -111,7 +102,7 @@ def test_bounds_hold_with_equality(cls, diagonal):
     assert float(res.diagnostics["max_violation"]) < 1e-8
 
 
-@pytest.mark.parametrize("cls", [FrobeniusProjection, W2Projection])
+@pytest.mark.parametrize("cls", [KLProjection, FrobeniusProjection, W2Projection])
 def test_diagonal_matches_full_on_diagonal_inputs(cls):
     gen = torch.Generator().manual_seed(4)
     std = torch.rand(16, 5, generator=gen, dtype=F64) + 0.3
@@ -125,7 +116,7 @@ def test_diagonal_matches_full_on_diagonal_inputs(cls):
 
 @pytest.mark.parametrize("cls", [FrobeniusProjection, W2Projection])
 def test_gradcheck(cls):
-    loc, L, old_loc, old_L = _problem((4,), 3, size=0.4, seed=5)
+    loc, L, old_loc, old_L = random_problem((4,), 3, size=0.4, seed=5)
     d_mean, d_cov = cls(1.0, 1.0).distance(loc, L, old_loc, old_L)
     # Bounds between the 2nd and 3rd smallest distances: two rows active, two inactive.
     eps_mean, eps_cov = (float(d.sort().values[1:3].mean()) for d in (d_mean, d_cov))
@@ -155,7 +146,7 @@ def test_sqrtm_gradient_is_finite_and_correct_for_repeated_eigenvalues():
 
 
 def test_distance_helpers_against_numpy():
-    _, L, _, old_L = _problem((), 4, seed=8)
+    _, L, _, old_L = random_problem((), 4, seed=8)
     sigma, old_sigma = (L @ L.T).numpy(), (old_L @ old_L.T).numpy()
     assert float(frobenius_cov_distance(L, old_L)) == pytest.approx(np.sum((sigma - old_sigma) ** 2))
     root, old_root = _np_sqrtm(sigma), _np_sqrtm(old_sigma)

@@ -56,6 +56,25 @@ def perturb_scale_tril(
     return (scale_tril.to(torch.float64) @ factor).to(scale_tril.dtype)
 
 
+def random_problem(batch, n, *, cond=10.0, size=0.3, mean_size=0.5, seed=0, dtype=torch.float64,
+                   mixed=True):
+    """``(loc, L, old_loc, old_L)``: an old policy and a perturbed new one.
+
+    With ``mixed`` the perturbation sizes vary per row in ``[0, 2] x size`` so that a batch mixes
+    rows inside and outside a trust region.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    f64 = torch.float64
+    old_L = random_scale_tril(batch, n, cond=cond, generator=gen)
+    row = 2.0 * torch.rand(*batch, 1, generator=gen, dtype=f64)
+    row = row if mixed else torch.ones_like(row)
+    L = perturb_scale_tril(old_L, size * row.unsqueeze(-1), generator=gen)
+    old_loc = torch.randn(*batch, n, generator=gen, dtype=f64)
+    row = 2.0 * torch.rand(*batch, 1, generator=gen, dtype=f64)
+    loc = old_loc + mean_size * row * torch.randn(*batch, n, generator=gen, dtype=f64)
+    return tuple(x.to(dtype) for x in (loc, L, old_loc, old_L))
+
+
 def np_kl_cov(sigma: np.ndarray, old_sigma: np.ndarray) -> float:
     """Covariance part of KL(N(., sigma) || N(., old_sigma)) from explicit matrices."""
     n = sigma.shape[0]

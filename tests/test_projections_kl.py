@@ -10,8 +10,7 @@ import torch
 from tests.test_projections_helpers import (
     np_kl_cov,
     np_kl_projected_sigma,
-    perturb_scale_tril,
-    random_scale_tril,
+    random_problem,
 )
 from torchrl_tce.projections import KLProjection, kl_cov, kl_mean, solve_kl_eta
 from torchrl_tce.projections.kl import kl_projected_scale_tril
@@ -23,25 +22,12 @@ F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("single_thread")
 
 
-def _problem(batch, n, *, cond=10.0, size=0.3, mean_size=0.5, seed=0, dtype=F64, mixed=True):
-    gen = torch.Generator().manual_seed(seed)
-    old_L = random_scale_tril(batch, n, cond=cond, generator=gen)
-    # Per-row sizes in [0, 2] x size, so that a batch mixes active and inactive bounds.
-    row = 2.0 * torch.rand(*batch, 1, generator=gen, dtype=F64)
-    row = row if mixed else torch.ones_like(row)
-    L = perturb_scale_tril(old_L, size * row.unsqueeze(-1), generator=gen)
-    old_loc = torch.randn(*batch, n, generator=gen, dtype=F64)
-    row = 2.0 * torch.rand(*batch, 1, generator=gen, dtype=F64)
-    loc = old_loc + mean_size * row * torch.randn(*batch, n, generator=gen, dtype=F64)
-    return tuple(x.to(dtype) for x in (loc, L, old_loc, old_L))
-
-
 # ----------------------------------------------------------------------------- bounds
 
 
 @pytest.mark.parametrize("n", [1, 4, 20])
 def test_bounds_hold_with_equality_when_violated(n):
-    loc, L, old_loc, old_L = _problem((64,), n, size=0.3, seed=n)
+    loc, L, old_loc, old_L = random_problem((64,), n, size=0.3, seed=n)
     eps_mean, eps_cov = 0.05, 0.01
     proj = KLProjection(eps_mean, eps_cov)
     res = proj(loc, L, old_loc, old_L)
@@ -65,7 +51,7 @@ def test_bounds_hold_with_equality_when_violated(n):
 
 @pytest.mark.parametrize("diagonal", [False, True])
 def test_float32_bounds(diagonal):
-    loc, L, old_loc, old_L = _problem((32,), 10, size=0.2, seed=5, dtype=torch.float32)
+    loc, L, old_loc, old_L = random_problem((32,), 10, size=0.2, seed=5, dtype=torch.float32)
     if diagonal:
         L, old_L = torch.diagonal(L, dim1=-2, dim2=-1), torch.diagonal(old_L, dim1=-2, dim2=-1)
     proj = KLProjection(0.05, 0.005, diagonal=diagonal)
@@ -77,17 +63,6 @@ def test_float32_bounds(diagonal):
     torch.testing.assert_close(
         c_after[violated], torch.full_like(c_after[violated], 0.005), rtol=2e-3, atol=0
     )
-
-
-def test_diagonal_matches_full_on_diagonal_inputs():
-    gen = torch.Generator().manual_seed(7)
-    std = torch.rand(16, 5, generator=gen, dtype=F64) + 0.3
-    old_std = torch.rand(16, 5, generator=gen, dtype=F64) + 0.3
-    loc, old_loc = torch.randn(2, 16, 5, generator=gen, dtype=F64)
-    full = KLProjection(0.1, 0.02)(loc, torch.diag_embed(std), old_loc, torch.diag_embed(old_std))
-    diag = KLProjection(0.1, 0.02, diagonal=True)(loc, std, old_loc, old_std)
-    torch.testing.assert_close(full.loc, diag.loc)
-    torch.testing.assert_close(full.scale_tril, torch.diag_embed(diag.scale_tril), rtol=1e-9, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- optimality
@@ -108,7 +83,7 @@ def _scipy_eta(sigma, old_sigma, eps):
 @pytest.mark.parametrize("seed", range(4))
 def test_eta_and_covariance_match_scipy_root_and_dual_minimiser(seed):
     n = 2 + seed
-    _, L, _, old_L = _problem((3,), n, size=0.5, seed=10 + seed, mixed=False)
+    _, L, _, old_L = random_problem((3,), n, size=0.5, seed=10 + seed, mixed=False)
     eps = 0.01
     proj = KLProjection(1.0, eps, rtol=1e-13)
     res = proj(torch.zeros(3, n, dtype=F64), L, torch.zeros(3, n, dtype=F64), old_L)
@@ -136,9 +111,9 @@ def test_eta_and_covariance_match_scipy_root_and_dual_minimiser(seed):
         np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-10)
 
 
-def test_projection_solves_the_primal_problem():
+def test_projection_solves_the_primalrandom_problem():
     """SLSQP on the primal: min KL(S || Sigma) s.t. KL(S || Sigma_o) <= eps, n = 2."""
-    _, L, _, old_L = _problem((), 2, size=0.6, seed=21)
+    _, L, _, old_L = random_problem((), 2, size=0.6, seed=21)
     eps = 0.02
     sigma, old_sigma = (L @ L.T).numpy(), (old_L @ old_L.T).numpy()
     res = KLProjection(1.0, eps)(torch.zeros(2, dtype=F64), L, torch.zeros(2, dtype=F64), old_L)
@@ -185,7 +160,7 @@ def test_solver_handles_extreme_violations_in_a_handful_of_iterations():
 
 
 def _gradcheck_inputs(n=3, batch=(4,), seed=30):
-    loc, L, old_loc, old_L = _problem(batch, n, size=0.4, mean_size=0.4, seed=seed)
+    loc, L, old_loc, old_L = random_problem(batch, n, size=0.4, mean_size=0.4, seed=seed)
     return [x.clone().requires_grad_(True) for x in (loc, L, old_loc, old_L)]
 
 
@@ -221,7 +196,7 @@ def test_gradcheck_diagonal_and_shared_covariance():
 
     assert torch.autograd.gradcheck(fn_diag, (loc, std, old_loc, old_std), eps=1e-6, atol=1e-7)
 
-    _, L, _, old_L = _problem((), 3, size=0.4, seed=32)
+    _, L, _, old_L = random_problem((), 3, size=0.4, seed=32)
     L, old_L = L.requires_grad_(True), old_L.requires_grad_(True)
     full = KLProjection(0.05, 0.02, rtol=1e-14)
     assert float(kl_cov(L.detach(), old_L.detach())) > 0.03
@@ -261,7 +236,7 @@ def _reference_eta(L, old_L, eps, newton_steps=3):
 
 
 def test_implicit_gradient_of_eta_matches_differentiating_the_full_computation():
-    _, L, _, old_L = _problem((), 4, size=0.4, seed=40)
+    _, L, _, old_L = random_problem((), 4, size=0.4, seed=40)
     eps = 0.01
     L, old_L = L.requires_grad_(True), old_L.requires_grad_(True)
     ref = _reference_eta(torch.tril(L), torch.tril(old_L), eps)
@@ -276,7 +251,7 @@ def test_implicit_gradient_of_eta_matches_differentiating_the_full_computation()
 
 
 def test_identity_gradient_inside_the_trust_region():
-    loc, L, old_loc, old_L = _problem((5,), 4, size=0.01, mean_size=0.01, seed=50)
+    loc, L, old_loc, old_L = random_problem((5,), 4, size=0.01, mean_size=0.01, seed=50)
     loc, L = loc.requires_grad_(True), L.requires_grad_(True)
     res = KLProjection(0.5, 0.5)(loc, L, old_loc, old_L)
     assert float(res.diagnostics["frac_cov_projected"]) == 0.0
@@ -288,7 +263,7 @@ def test_identity_gradient_inside_the_trust_region():
 
 
 def test_projected_factor_formula_against_explicit_inverse():
-    _, L, _, old_L = _problem((6,), 5, cond=1e3, size=0.5, seed=60)
+    _, L, _, old_L = random_problem((6,), 5, cond=1e3, size=0.5, seed=60)
     K = torch.linalg.solve_triangular(old_L, L, upper=False)
     eta = torch.rand(6, dtype=F64) * 10
     got = kl_projected_scale_tril(L, K, eta)
@@ -304,8 +279,8 @@ def test_projected_factor_formula_against_explicit_inverse():
 
 
 def test_shared_covariance_is_projected_once_and_matches_contextual():
-    loc, _, old_loc, _ = _problem((8,), 4, seed=70)
-    _, L, _, old_L = _problem((), 4, size=0.4, seed=71)
+    loc, _, old_loc, _ = random_problem((8,), 4, seed=70)
+    _, L, _, old_L = random_problem((), 4, size=0.4, seed=71)
     proj = KLProjection(0.05, 0.01)
     shared = proj(loc, L, old_loc, old_L)
     assert shared.scale_tril.shape == (4, 4)
@@ -316,7 +291,7 @@ def test_shared_covariance_is_projected_once_and_matches_contextual():
 
 
 def test_arbitrary_leading_batch_dims():
-    loc, L, old_loc, old_L = _problem((2, 3), 4, size=0.4, seed=80)
+    loc, L, old_loc, old_L = random_problem((2, 3), 4, size=0.4, seed=80)
     proj = KLProjection(0.05, 0.01)
     res = proj(loc, L, old_loc, old_L)
     assert res.loc.shape == (2, 3, 4) and res.scale_tril.shape == (2, 3, 4, 4)
@@ -326,7 +301,7 @@ def test_arbitrary_leading_batch_dims():
 
 
 def test_upper_triangle_is_ignored():
-    loc, L, old_loc, old_L = _problem((4,), 3, size=0.4, seed=81)
+    loc, L, old_loc, old_L = random_problem((4,), 3, size=0.4, seed=81)
     noise = torch.triu(torch.randn(4, 3, 3, dtype=F64), diagonal=1)
     proj = KLProjection(0.05, 0.01)
     clean = proj(loc, L, old_loc, old_L)
@@ -338,7 +313,7 @@ def test_upper_triangle_is_ignored():
 
 
 def test_clear_errors_for_bad_arguments():
-    loc, L, old_loc, old_L = _problem((4,), 3, seed=90)
+    loc, L, old_loc, old_L = random_problem((4,), 3, seed=90)
     for eps_mean, eps_cov, name in [(0.0, 0.1, "eps_mean"), (0.1, -1.0, "eps_cov"), (float("nan"), 0.1, "eps_mean")]:
         with pytest.raises(ValueError, match=name):
             KLProjection(eps_mean, eps_cov)
@@ -384,7 +359,7 @@ def test_fused_path_matches_autograd_path_values_and_gradients():
     from torchrl_tce.projections.kl_fused import kl_cov_projection_fused
     from torchrl_tce.projections.kl_solver import whitened_eigenvalues
 
-    _, L, _, old_L = _problem((6,), 7, size=0.4, seed=100, mixed=False)
+    _, L, _, old_L = random_problem((6,), 7, size=0.4, seed=100, mixed=False)
     eps = 0.01
     L, old_L = L.requires_grad_(True), old_L.requires_grad_(True)
     K = torch.linalg.solve_triangular(old_L, torch.tril(L), upper=False)
@@ -423,7 +398,7 @@ def test_mixed_cholesky_and_qr_rows(monkeypatch):
     import torchrl_tce.projections.kl as kl_module
     from torchrl_tce.projections.kl_solver import whitened_eigenvalues
 
-    loc, L, old_loc, old_L = _problem((8,), 5, size=0.4, seed=34, mixed=False)
+    loc, L, old_loc, old_L = random_problem((8,), 5, size=0.4, seed=34, mixed=False)
     proj = KLProjection(0.05, 0.02, rtol=1e-14)
     fast = proj(loc, L, old_loc, old_L)
     K = torch.linalg.solve_triangular(old_L, L, upper=False)
@@ -441,7 +416,7 @@ def test_thread_parallel_lapack_calls_match_serial(monkeypatch):
 
     monkeypatch.setattr(parallel_module, "ENABLED", True)
 
-    loc, L, old_loc, old_L = _problem((2 * MIN_ROWS + 3,), 6, size=0.4, seed=110)
+    loc, L, old_loc, old_L = random_problem((2 * MIN_ROWS + 3,), 6, size=0.4, seed=110)
     proj = KLProjection(0.05, 0.01)
     previous = torch.get_num_threads()
     results = []

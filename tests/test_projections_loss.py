@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.distributions import MultivariateNormal, kl_divergence
 
-from tests.test_projections_helpers import perturb_scale_tril, random_scale_tril
+from tests.test_projections_helpers import random_problem, random_scale_tril
 from torchrl_tce.projections import (
     EntropySchedule,
     FrobeniusProjection,
@@ -26,20 +26,11 @@ F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("single_thread")
 
 
-def _problem(batch, n, *, size=0.3, seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    old_L = random_scale_tril(batch, n, cond=10.0, generator=gen)
-    L = perturb_scale_tril(old_L, size, generator=gen)
-    old_loc = torch.randn(*batch, n, generator=gen, dtype=F64)
-    loc = old_loc + 0.5 * torch.randn(*batch, n, generator=gen, dtype=F64)
-    return loc, L, old_loc, old_L
-
-
 # ----------------------------------------------------------------------------- loss
 
 
 def test_kl_trust_region_loss_is_the_kl_to_the_detached_projection():
-    loc, L, old_loc, old_L = _problem((8,), 4, seed=1)
+    loc, L, old_loc, old_L = random_problem((8,), 4, seed=1)
     loc, L = loc.requires_grad_(True), L.requires_grad_(True)
     proj = KLProjection(0.01, 0.005, trust_region_coef=2.5)
     res = proj(loc, L, old_loc, old_L)
@@ -57,7 +48,7 @@ def test_kl_trust_region_loss_is_the_kl_to_the_detached_projection():
 
 
 def test_trust_region_loss_vanishes_inside_the_region_and_for_identity():
-    loc, L, old_loc, old_L = _problem((4,), 3, size=0.01, seed=2)
+    loc, L, old_loc, old_L = random_problem((4,), 3, size=0.01, seed=2)
     for name in ("kl", "frobenius", "w2"):
         proj = make_projection(name, eps_mean=10.0, eps_cov=10.0)
         res = proj(loc, L, old_loc, old_L)
@@ -68,7 +59,7 @@ def test_trust_region_loss_vanishes_inside_the_region_and_for_identity():
 
 @pytest.mark.parametrize("cls", [FrobeniusProjection, W2Projection])
 def test_closed_form_losses_use_their_own_distance(cls):
-    loc, L, old_loc, old_L = _problem((6,), 3, seed=3)
+    loc, L, old_loc, old_L = random_problem((6,), 3, seed=3)
     proj = cls(0.01, 0.005)
     res = proj(loc, L, old_loc, old_L)
     d_mean, d_cov = proj.distance(loc, L, res.loc, res.scale_tril)
@@ -78,8 +69,8 @@ def test_closed_form_losses_use_their_own_distance(cls):
 
 
 def test_shared_covariance_loss_counts_the_covariance_once():
-    loc, _, old_loc, _ = _problem((5,), 3, seed=4)
-    _, L, _, old_L = _problem((), 3, seed=5)
+    loc, _, old_loc, _ = random_problem((5,), 3, seed=4)
+    _, L, _, old_L = random_problem((), 3, seed=5)
     proj = KLProjection(0.01, 0.005)
     res = proj(loc, L, old_loc, old_L)
     loss = proj.trust_region_loss(loc, L, res.loc, res.scale_tril)
@@ -136,7 +127,7 @@ def test_entropy_projection_is_an_inequality_projection(diagonal):
 
 
 def test_entropy_control_inside_projection_with_schedule_and_gradient():
-    loc, L, old_loc, old_L = _problem((3,), 3, seed=7)
+    loc, L, old_loc, old_L = random_problem((3,), 3, seed=7)
     sched = EntropySchedule("linear", target=10.0, initial=0.0, total_steps=10)
     proj = KLProjection(0.05, 0.01, entropy_schedule=sched)
     res0 = proj(loc, L, old_loc, old_L)
@@ -168,7 +159,7 @@ def test_factory_and_identity():
     assert isinstance(ident, IdentityProjection)
     with pytest.raises(ValueError, match="unknown projection"):
         make_projection("trpo", eps_mean=0.1, eps_cov=0.1)
-    loc, L, old_loc, old_L = _problem((4,), 3, seed=8)
+    loc, L, old_loc, old_L = random_problem((4,), 3, seed=8)
     res = ident(loc, L, old_loc, old_L)
     assert res.loc is loc and torch.equal(res.scale_tril, L)
     expected = kl_divergence(
@@ -179,7 +170,7 @@ def test_factory_and_identity():
 
 
 def test_diagnostics_are_detached_scalars():
-    loc, L, old_loc, old_L = _problem((4,), 3, seed=9)
+    loc, L, old_loc, old_L = random_problem((4,), 3, seed=9)
     L = L.requires_grad_(True)
     for name in ("kl", "frobenius", "w2", "none"):
         res = make_projection(name, eps_mean=0.01, eps_cov=0.001)(loc, L, old_loc, old_L, entropy_bound=-1.0)
