@@ -12,7 +12,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_tce.modules.prodmp import ProDMP
-from torchrl_tce.projections import BaseProjection
+from torchrl_tce.projections import BaseProjection, gaussian_entropy
 from torchrl_tce.value import SegmentAdvantage
 
 
@@ -230,9 +230,7 @@ class TCELoss(LossModule):
         ratio = torch.exp(log_ratio)
         loss_objective = -(ratio * advantage).mean()
         loss_trust_region = self.projection.trust_region_loss(loc, scale_tril, proj.loc, proj.scale_tril)
-        entropy = 0.5 * loc.shape[-1] * (1.0 + math.log(2 * math.pi)) + torch.log(
-            proj.scale_tril.diagonal(dim1=-2, dim2=-1)
-        ).sum(-1)
+        entropy = gaussian_entropy(proj.scale_tril)
         result = TensorDict(
             {
                 "loss_objective": loss_objective,
@@ -255,10 +253,7 @@ class TCELoss(LossModule):
         keys = self.tensor_keys
         targets = tensordict.get(keys.value_target)
         valid = tensordict.get(keys.valid).to(targets.dtype)
-        obs = tensordict.get(keys.step_obs)[..., :-1, :]
-        leaf = keys.step_obs[-1] if isinstance(keys.step_obs, tuple) else keys.step_obs
-        steps = TensorDict({leaf: obs}, batch_size=obs.shape[:-1])
-        values = self.critic_network(steps).get(keys.value)
+        values = self.value_estimator.step_values(tensordict)[..., :-1, :]
         err = (values - targets).squeeze(-1) ** 2
         loss = (err * valid).sum() / valid.sum().clamp_min(1.0)
         return TensorDict({"loss_critic": self.critic_coef * loss}, batch_size=[])
