@@ -12,6 +12,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_tce.modules.prodmp import ProDMP
+from torchrl_tce.modules.prodmp.tensordict_module import batch_scalar
 from torchrl_tce.projections import BaseProjection, gaussian_entropy
 from torchrl_tce.value import SegmentAdvantage
 
@@ -166,8 +167,7 @@ class TCELoss(LossModule):
         keys = self.tensor_keys
         times = tensordict.get(keys.segment_times)
         init_time = tensordict.get(keys.init_time)
-        if init_time.ndim == times.ndim - 2 + 1 and init_time.shape[-1:] == (1,):
-            init_time = init_time.squeeze(-1)
+        init_time = batch_scalar(init_time, times.shape[:-2])
         # Same segment times and start time for the whole batch: the segment covariances then
         # depend on the episode only through L and are computed once for a shared L.
         if times.ndim == 3 and _all_rows_equal(times) and _all_rows_equal(init_time[:, None]):

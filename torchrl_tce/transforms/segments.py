@@ -7,6 +7,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.transforms import Transform
 
+from torchrl_tce.modules.prodmp.tensordict_module import batch_scalar
+
 SEGMENT_MODES = ("fixed", "random")
 
 
@@ -109,8 +111,7 @@ class SegmentSampler(Transform):
                 f"{self.pos_key} must have shape [*batch, num_steps={self.num_steps}, D], got "
                 f"{tuple(pos.shape)} for batch {tuple(batch)}"
             )
-        if init_time.shape == (*batch, 1):
-            init_time = init_time.squeeze(-1)
+        init_time = batch_scalar(init_time, batch)
         bounds = self.sample_boundaries(() if self.shared else batch).to(pos.device)
         index = torch.stack([bounds[..., :-1], bounds[..., 1:]], dim=-1).expand(*batch, -1, -1)
         times = init_time[..., None, None] + (index + 1).to(pos.dtype) * self.dt

@@ -4,11 +4,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
 from torchrl_tce.modules.prodmp.primitive import ProDMP
+
+
+def batch_scalar(value: torch.Tensor, batch_shape: torch.Size | tuple) -> torch.Tensor:
+    """A per-element scalar ``[*batch]``, accepting TorchRL's ``[*batch, 1]`` layout too."""
+    if value.shape == (*batch_shape, 1):
+        return value.squeeze(-1)
+    return value
 
 
 class _ControlGridTrajectory(nn.Module):
@@ -23,8 +31,7 @@ class _ControlGridTrajectory(nn.Module):
 
     def forward(self, params, init_time, init_pos, init_vel, times=None):
         # TorchRL stores scalars per batch element with a trailing singleton dim.
-        if init_time.ndim == params.ndim and init_time.shape[-1:] == (1,):
-            init_time = init_time.squeeze(-1)
+        init_time = batch_scalar(init_time, params.shape[:-1])
         if times is None:
             if self.num_steps is None:
                 raise ValueError("either num_steps must be set or a times entry must be given")
