@@ -1,4 +1,8 @@
-# Fast default: TCE on Meta-World reach-v3 (reference Meta-World hyperparameters, DESIGN.md §6).
+# Fast default: TCE on Meta-World reach-v3, sized for a 2-core CPU (about 7 min).
+# Reference Meta-World hyperparameters (DESIGN.md §6, configs/tce_metaworld.yaml) except for a
+# 20x / 10x wider trust region (eps_mean 0.1, eps_cov 0.005) and an initial std of 0.3: the
+# reference bounds need far more than the ~100 iterations of this budget (with them, 1M steps
+# gave a deterministic success of 0.42; docs/results/README.md).
 experiment: tce_metaworld_reach
 seed: 0
 env:
@@ -16,6 +20,7 @@ mp:
   relative_goal: true
 policy:
   hidden: [128, 128]
+  init_std: 0.3
   lr: 3.0e-4
   epochs: 50
 critic:
@@ -24,13 +29,13 @@ critic:
   epochs: 50
 projection:
   name: kl
-  eps_mean: 0.005
-  eps_cov: 5.0e-4
+  eps_mean: 0.1
+  eps_cov: 5.0e-3
   trust_region_coef: 1.0
 segments:
   num_boundaries: 25
 train:
-  total_env_steps: 1000000
+  total_env_steps: 800000
   episodes_per_iter: 16
 eval:
   every_iters: 10

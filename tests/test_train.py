@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import pytest
 import torch
 
 from torchrl_tce.train import main as train_main
-from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
+from torchrl_tce import plot
+from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, plotting
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic
 
 POINT_MASS = "configs/tce_point_mass.yaml"
@@ -26,7 +28,8 @@ def read_history(path):
 def test_two_workers_checkpoint_and_resume(tmp_path):
     cfg = config(tmp_path, "env.num_workers=2", "train.episodes_per_iter=8",
                  "train.total_env_steps=1200", "policy.epochs=2", "critic.epochs=2",
-                 "eval.every_iters=2", "eval.episodes=2", "log.checkpoint_every_iters=1")
+                 "eval.every_iters=2", "eval.episodes=2", "log.checkpoint_every_iters=1",
+                 "eval.final_episodes=3", "eval.final_seed=5")
     trainer = TCETrainer(cfg)
     history = trainer.train()
     assert [row["iteration"] for row in history] == [1, 2, 3]
@@ -37,12 +40,27 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     rows = read_history(tmp_path / "history.csv")
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
     assert rows[1]["eval_success"] != "" and rows[0]["eval_success"] == ""
+    parsed = plotting.read_history(tmp_path)
+    assert [row["env_steps"] for row in parsed] == [row["env_steps"] for row in history]
+    assert parsed[0]["eval_success"] is None
+    assert parsed[1]["eval_success"] == pytest.approx(history[1]["eval_success"])
+    plot.main([str(tmp_path / "seeds.png"), str(tmp_path), str(tmp_path / "history.csv"),
+                   "--labels", "a", "b"])
+    assert (tmp_path / "seeds.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit):
+        plot.main([str(tmp_path / "bad.png"), str(tmp_path), "--labels", "a", "b"])
+    final = json.loads((tmp_path / "final_eval.json").read_text())
+    assert (final["episodes"], final["env_steps"], final["eval_seed"]) == (3, 1200, 5)
+    # the same fixed contexts and the deterministic policy give the same figures again
+    assert trainer.evaluate(episodes=3, seed=5) == pytest.approx((final["success"], final["return"]))
+    assert trainer.evaluate(episodes=3, seed=6)[1] != pytest.approx(final["return"])
     first_weights = {k: v.clone() for k, v in trainer.policy_net.state_dict().items()}
 
     # a new process (trainer) continues the run with a larger budget
     resumed = TCETrainer(config(tmp_path, "env.num_workers=2", "train.episodes_per_iter=8",
                                 "train.total_env_steps=2000", "policy.epochs=2", "critic.epochs=2",
-                                "eval.every_iters=2", "eval.episodes=2", "resume=true"))
+                                "eval.every_iters=2", "eval.episodes=2", "resume=true",
+                                "eval.final_episodes=2"))
     assert resumed.iteration == 3
     for key, value in resumed.policy_net.state_dict().items():
         torch.testing.assert_close(value, first_weights[key])
@@ -77,6 +95,7 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     ("advantage.gamma=1.5", "advantage.gamma"),
     ("policy.lr=fast", "policy.lr"),
     ("log.logger=mlflow", "log.logger"),
+    ("eval.final_episodes=-1", "eval.final_episodes"),
 ])
 def test_config_errors_name_the_field(tmp_path, override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
@@ -97,7 +116,8 @@ def test_unknown_task_is_rejected(tmp_path):
 @pytest.mark.slow
 def test_tce_learns_point_mass(tmp_path):
     """Deterministic return on the same goals before and after a CI-sized run (24k steps)."""
-    cfg = config(tmp_path, "train.total_env_steps=24000", "eval.every_iters=0", "seed=3")
+    cfg = config(tmp_path, "train.total_env_steps=24000", "eval.every_iters=0", "seed=3",
+                 "eval.final_episodes=0")
     trainer = TCETrainer(cfg)
     before = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
     trainer.train()

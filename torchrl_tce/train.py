@@ -7,6 +7,7 @@ Overrides use dotted keys, e.g. ``train.total_env_steps=200000 env.num_workers=4
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
@@ -30,7 +31,12 @@ def main(argv: list[str] | None = None) -> int:
         evals = [row for row in history if row.get("eval_success") is not None]
         final = evals[-1] if evals else last
         print(f"done: {last['env_steps']} env steps, {last['iteration']} iterations, "
-              f"eval success {final.get('eval_success')}, outputs in {trainer.out_dir}")
+              f"last eval success {final.get('eval_success')}, outputs in {trainer.out_dir}")
+        final_eval = trainer.out_dir / "final_eval.json"
+        if cfg.eval.final_episodes and final_eval.exists():
+            result = json.loads(final_eval.read_text())
+            print(f"final evaluation ({result['episodes']} deterministic episodes): "
+                  f"success {result['success']:.2f}, return {result['return']:.1f}")
     return 0
 
 

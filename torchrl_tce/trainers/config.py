@@ -90,6 +90,10 @@ class TrainConfig:
 class EvalConfig:
     every_iters: int = 10
     episodes: int = 10
+    # after the last iteration: deterministic episodes on fixed contexts (0 = skip),
+    # written to final_eval.json
+    final_episodes: int = 50
+    final_seed: int = 777
 
 
 @dataclass
@@ -160,6 +164,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     _require(0 <= cfg.advantage.lmbda <= 1, "advantage.lmbda", "must be in [0, 1]")
     _require(cfg.eval.every_iters >= 0, "eval.every_iters", "must be >= 0 (0 = never)")
     _require(cfg.eval.episodes >= 1, "eval.episodes", "must be >= 1")
+    _require(cfg.eval.final_episodes >= 0, "eval.final_episodes", "must be >= 0 (0 = skip)")
     _require(cfg.log.logger in LOGGERS, "log.logger", f"must be one of {LOGGERS}")
     _require(cfg.log.checkpoint_every_iters >= 1, "log.checkpoint_every_iters", "must be >= 1")
     return cfg

@@ -1,38 +1,71 @@
-"""Learning-curve plot of a run's history."""
+"""Learning-curve plots of run histories (one run, or several seeds side by side); the
+command line is ``python -m torchrl_tce.plot``."""
 
 from __future__ import annotations
 
+import csv
+from collections.abc import Mapping
 from pathlib import Path
 
 
-def plot_learning_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
-    """Success rate and return over env steps (training batch and deterministic evaluation)."""
+def _number(value: str) -> float | None:
+    return float(value) if value not in ("", "None") else None
+
+
+def read_history(path: str | Path) -> list[dict]:
+    """The rows of a run's ``history.csv`` (a run directory or the file itself), as numbers."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "history.csv"
+    if not path.exists():
+        raise FileNotFoundError(f"no history.csv at {path}")
+    with open(path, newline="") as handle:
+        return [{key: _number(value) for key, value in row.items()} for row in csv.DictReader(handle)]
+
+
+def plot_runs(runs: Mapping[str, list[dict]], path: str | Path, title: str = "") -> Path:
+    """Success rate and return over env steps for each run (training batch: thin line,
+    deterministic evaluation: markers), one colour per run."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    steps = [row["env_steps"] for row in history]
     fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 4))
-    ax_s.plot(steps, [row["train_success"] for row in history], label="training episodes")
-    ax_r.plot(steps, [row["train_return"] for row in history], label="training episodes")
-    evals = [row for row in history if row.get("eval_success") is not None]
-    if evals:
-        ax_s.plot([r["env_steps"] for r in evals], [r["eval_success"] for r in evals], "o-",
-                  label="deterministic eval")
-        ax_r.plot([r["env_steps"] for r in evals], [r["eval_return"] for r in evals], "o-",
-                  label="deterministic eval")
+    for index, (label, history) in enumerate(runs.items()):
+        colour = f"C{index}"
+        prefix = f"{label}: " if label else ""
+        steps = [row["env_steps"] for row in history]
+        ax_s.plot(steps, [row["train_success"] for row in history], color=colour, alpha=0.5,
+                  lw=1, label=f"{prefix}training episodes")
+        ax_r.plot(steps, [row["train_return"] for row in history], color=colour, alpha=0.5,
+                  lw=1, label=f"{prefix}training episodes")
+        evals = [row for row in history if row.get("eval_success") is not None]
+        if evals:
+            eval_steps = [r["env_steps"] for r in evals]
+            ax_s.plot(eval_steps, [r["eval_success"] for r in evals], "o-", color=colour,
+                      label=f"{prefix}deterministic eval")
+            ax_r.plot(eval_steps, [r["eval_return"] for r in evals], "o-", color=colour,
+                      label=f"{prefix}deterministic eval")
+    from matplotlib.ticker import EngFormatter
+
     ax_s.set_ylim(-0.02, 1.02)
     ax_s.set_ylabel("success rate")
     ax_r.set_ylabel("episode return")
     for ax in (ax_s, ax_r):
         ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.grid(alpha=0.3)
-        ax.legend(loc="best")
+        ax.legend(loc="best", fontsize="small")
     fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
+
+
+def plot_learning_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
+    """Success rate and return over env steps of one run."""
+    return plot_runs({"": history}, path, title)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import functools
 import io
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -301,6 +302,10 @@ class TCETrainer:
         write_text_atomic(OmegaConf.to_yaml(OmegaConf.create(to_dict(cfg))), self.out_dir / "config.yaml")
         self._open_logger()
         if self.iteration >= self.num_iters:
+            # a finished run; a kill between the last checkpoint and the final evaluation
+            # leaves only the evaluation to do
+            if cfg.eval.final_episodes and not (self.out_dir / "final_eval.json").exists():
+                self.final_evaluation()
             return self.history
         from tqdm.auto import tqdm
 
@@ -353,4 +358,18 @@ class TCETrainer:
         self._write_history()
         plot_learning_curve(self.history, self.out_dir / "learning_curve.png",
                             title=f"TCE on {cfg.env.name} (seed {cfg.seed})")
+        if cfg.eval.final_episodes:
+            self.final_evaluation()
         return self.history
+
+    def final_evaluation(self) -> dict[str, Any]:
+        """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
+        drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
+        ``final_eval.json``."""
+        cfg = self.cfg.eval
+        success, ret = self.evaluate(episodes=cfg.final_episodes, seed=cfg.final_seed)
+        result = {"env": self.cfg.env.name, "seed": self.cfg.seed, "env_steps": self.env_steps,
+                  "iteration": self.iteration, "episodes": cfg.final_episodes,
+                  "eval_seed": cfg.final_seed, "success": success, "return": ret}
+        write_text_atomic(json.dumps(result, indent=2) + "\n", self.out_dir / "final_eval.json")
+        return result
