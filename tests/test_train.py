@@ -8,8 +8,8 @@ import json
 import pytest
 import torch
 
-from torchrl_tce.train import main as train_main
 from torchrl_tce import plot
+from torchrl_tce.train import main as train_main
 from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, plotting
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic
 
