@@ -64,6 +64,12 @@ def whiten_rows(scale_tril: Tensor, old_scale_tril: Tensor) -> Tensor:
     return _WhitenRows.apply(old_scale_tril, scale_tril)
 
 
+def _frobenius_inner(A: Tensor, B: Tensor) -> Tensor:
+    """Row-wise ``<A, B>_F`` of ``[R, n, n]`` stacks (an elementwise product: batched einsum is
+    several times slower on CPU here)."""
+    return (A * B).sum((-2, -1))
+
+
 def _psi_(W: Tensor) -> Tensor:
     """Strictly lower triangle of ``W`` plus half its diagonal (in place: ``W`` is scratch)."""
     W.tril_()
@@ -118,8 +124,8 @@ class _FusedKLCovProjection(torch.autograd.Function):
         # d loss / d eta at fixed K: through s (<grad, X> / (2 s) = <grad, L~> / (2 (1 + eta))),
         # and through M (dM/deta = K^T K), using <C^-1 Psi(W) C^-T, K^T K> = <Psi(W), P^T P>.
         neg_psi_out = _psi_(neg_grad_C_out @ C.mT)
-        grad_eta = torch.einsum("bij,bij->b", grad_out, out) / (2.0 * (1.0 + eta))
-        grad_eta = grad_eta - torch.einsum("bij,bij->b", neg_psi_out, P.mT @ P)
+        grad_eta = _frobenius_inner(grad_out, out) / (2.0 * (1.0 + eta))
+        grad_eta = grad_eta - _frobenius_inner(neg_psi_out, P.mT @ P)
         active = eta > 0
         safe_fprime = torch.where(active, fprime, torch.ones_like(fprime))
         weight = torch.where(active, -grad_eta / safe_fprime, torch.zeros_like(grad_eta))
