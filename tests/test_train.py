@@ -57,10 +57,10 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     first_weights = {k: v.clone() for k, v in trainer.policy_net.state_dict().items()}
 
     # a new process (trainer) continues the run with a larger budget
-    resumed = TCETrainer(config(tmp_path, "env.num_workers=2", "train.episodes_per_iter=8",
-                                "train.total_env_steps=2000", "policy.epochs=2", "critic.epochs=2",
-                                "eval.every_iters=2", "eval.episodes=2", "resume=true",
-                                "eval.final_episodes=2"))
+    resumed_cfg = ("env.num_workers=2", "train.episodes_per_iter=8", "train.total_env_steps=2000",
+                   "policy.epochs=2", "critic.epochs=2", "eval.every_iters=2", "eval.episodes=2",
+                   "resume=true", "eval.final_episodes=2")
+    resumed = TCETrainer(config(tmp_path, *resumed_cfg))
     assert resumed.iteration == 3
     for key, value in resumed.policy_net.state_dict().items():
         torch.testing.assert_close(value, first_weights[key])
@@ -68,6 +68,15 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     assert [row["iteration"] for row in history] == [1, 2, 3, 4, 5]
     assert history[:3] == saved["history"]
     assert [int(r["iteration"]) for r in read_history(tmp_path / "history.csv")] == [1, 2, 3, 4, 5]
+    final = json.loads((tmp_path / "final_eval.json").read_text())
+    assert (final["env_steps"], final["episodes"]) == (2000, 2)
+
+    # killed after the last checkpoint but before the final evaluation (the file left is the
+    # one of the shorter run): resuming the finished run only evaluates
+    (tmp_path / "final_eval.json").write_text(json.dumps({"env_steps": 1200}))
+    again = TCETrainer(config(tmp_path, *resumed_cfg))
+    assert again.train() == history
+    assert json.loads((tmp_path / "final_eval.json").read_text()) == final
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):

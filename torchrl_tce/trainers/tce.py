@@ -304,7 +304,7 @@ class TCETrainer:
         if self.iteration >= self.num_iters:
             # a finished run; a kill between the last checkpoint and the final evaluation
             # leaves only the evaluation to do
-            if cfg.eval.final_episodes and not (self.out_dir / "final_eval.json").exists():
+            if cfg.eval.final_episodes and not self._final_evaluation_done():
                 self.final_evaluation()
             return self.history
         from tqdm.auto import tqdm
@@ -361,6 +361,10 @@ class TCETrainer:
         if cfg.eval.final_episodes:
             self.final_evaluation()
         return self.history
+
+    def _final_evaluation_done(self) -> bool:
+        path = self.out_dir / "final_eval.json"
+        return path.exists() and json.loads(path.read_text()).get("env_steps") == self.env_steps
 
     def final_evaluation(self) -> dict[str, Any]:
         """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
