@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_tce.envs import EpisodicEnv, PointMassTask, TrajectoryTrackingEnv, list_tasks, make_env
 
@@ -195,6 +196,7 @@ class TestWorkers:
             ramp_policy(500, 0.0125, 0.05),
             frames_per_batch=4,
             total_frames=4,
+            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
         )
         try:
             batches = list(collector)
