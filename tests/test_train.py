@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 
 import pytest
@@ -10,19 +9,15 @@ import torch
 
 from torchrl_tce import plot
 from torchrl_tce.train import main as train_main
-from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, plotting
+from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic
+from torchrl_tce.trainers.plotting import read_history
 
 POINT_MASS = "configs/tce_point_mass.yaml"
 
 
 def config(tmp_path, *overrides):
     return load_config(POINT_MASS, [f"log.out_dir={tmp_path}", "log.progress_bar=false", *overrides])
-
-
-def read_history(path):
-    with open(path) as handle:
-        return list(csv.DictReader(handle))
 
 
 def test_two_workers_checkpoint_and_resume(tmp_path):
@@ -37,13 +32,11 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
     saved = load_checkpoint(tmp_path / "checkpoint.pt")
     assert saved["iteration"] == 3 and saved["env_steps"] == 1200
-    rows = read_history(tmp_path / "history.csv")
-    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
-    assert rows[1]["eval_success"] != "" and rows[0]["eval_success"] == ""
-    parsed = plotting.read_history(tmp_path)
-    assert [row["env_steps"] for row in parsed] == [row["env_steps"] for row in history]
-    assert parsed[0]["eval_success"] is None
-    assert parsed[1]["eval_success"] == pytest.approx(history[1]["eval_success"])
+    rows = read_history(tmp_path)
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert [r["env_steps"] for r in rows] == [r["env_steps"] for r in history]
+    assert rows[0]["eval_success"] is None
+    assert rows[1]["eval_success"] == pytest.approx(history[1]["eval_success"])
     plot.main([str(tmp_path / "seeds.png"), str(tmp_path), str(tmp_path / "history.csv"),
                    "--labels", "a", "b"])
     assert (tmp_path / "seeds.png").stat().st_size > 10_000
@@ -67,7 +60,7 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     history = resumed.train()
     assert [row["iteration"] for row in history] == [1, 2, 3, 4, 5]
     assert history[:3] == saved["history"]
-    assert [int(r["iteration"]) for r in read_history(tmp_path / "history.csv")] == [1, 2, 3, 4, 5]
+    assert [r["iteration"] for r in read_history(tmp_path / "history.csv")] == [1, 2, 3, 4, 5]
     final = json.loads((tmp_path / "final_eval.json").read_text())
     assert (final["env_steps"], final["episodes"]) == (2000, 2)
 
