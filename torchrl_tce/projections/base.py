@@ -201,20 +201,34 @@ class BaseProjection(nn.Module):
         diagnostics: dict[str, Tensor] = {}
         proj_loc = self._project_mean(loc, old_loc, old_scale_tril, diagnostics)
         proj_scale = self._project_cov(scale_tril, old_scale_tril, diagnostics)
-        if entropy_bound is None and step is not None and self.entropy_schedule is not None:
-            entropy_bound = self.entropy_schedule(step)
-        if entropy_bound is not None:
-            proj_scale, mask = entropy_projection(proj_scale, entropy_bound, self.diagonal)
-            with torch.no_grad():
-                diagnostics["entropy_bound"] = torch.as_tensor(
-                    entropy_bound, dtype=loc.dtype, device=loc.device
-                ).detach().mean()
-                diagnostics["entropy_after"] = gaussian_entropy(proj_scale, self.diagonal).mean()
-                diagnostics["frac_entropy_projected"] = mask.to(loc.dtype).mean()
+        proj_scale = self._entropy_control(proj_scale, step, entropy_bound, diagnostics, loc)
         self._finish_diagnostics(diagnostics, loc.dtype, loc.device)
         return ProjectionResult(proj_loc, proj_scale, diagnostics)
 
     # ----------------------------------------------------------------- internals
+    def _entropy_control(
+        self,
+        scale: Tensor,
+        step: int | None,
+        entropy_bound: float | Tensor | None,
+        diagnostics: dict[str, Tensor],
+        like: Tensor,
+    ) -> Tensor:
+        """Entropy projection of ``scale`` onto the explicit bound, else the schedule's bound at
+        ``step`` (unchanged without either); adds its diagnostics in ``like``'s dtype/device."""
+        if entropy_bound is None and step is not None and self.entropy_schedule is not None:
+            entropy_bound = self.entropy_schedule(step)
+        if entropy_bound is None:
+            return scale
+        scale, mask = entropy_projection(scale, entropy_bound, self.diagonal)
+        with torch.no_grad():
+            diagnostics["entropy_bound"] = torch.as_tensor(
+                entropy_bound, dtype=like.dtype, device=like.device
+            ).mean()
+            diagnostics["entropy_after"] = gaussian_entropy(scale, self.diagonal).mean()
+            diagnostics["frac_entropy_projected"] = mask.to(like.dtype).mean()
+        return scale
+
     def _lower(self, scale: Tensor, old_scale: Tensor) -> tuple[Tensor, Tensor]:
         """Keep only the lower triangles (full scales), so the upper ones get no gradient."""
         if self.diagonal:
@@ -448,15 +462,7 @@ class IdentityProjection(BaseProjection):
             "solver_iterations": zero,
             "max_violation": zero,
         }
-        if entropy_bound is None and step is not None and self.entropy_schedule is not None:
-            entropy_bound = self.entropy_schedule(step)
-        if entropy_bound is not None:
-            scale_tril, mask = entropy_projection(scale_tril, entropy_bound, self.diagonal)
-            diagnostics["entropy_bound"] = torch.as_tensor(
-                entropy_bound, dtype=loc.dtype, device=loc.device
-            ).detach().mean()
-            diagnostics["entropy_after"] = gaussian_entropy(scale_tril, self.diagonal).mean().detach()
-            diagnostics["frac_entropy_projected"] = mask.to(loc.dtype).mean()
+        scale_tril = self._entropy_control(scale_tril, step, entropy_bound, diagnostics, loc)
         return ProjectionResult(loc, scale_tril, diagnostics)
 
     def trust_region_loss(
