@@ -152,20 +152,33 @@ def bench_task(
             tracking.reset(seed=SEED)
             tracking.step(trajectory)
 
-    def episodic_torchrl(n):
-        for _ in range(n):
-            torch_env.set_seed(SEED)
-            td = torch_env.reset()
-            td["action"] = td_action
-            torch_env.step(td)
+    def episodic_loop(env, action):
+        """One TorchRL step per episode (a single env or a ParallelEnv)."""
 
-    def step_torchrl(n):
-        for _ in range(n):
-            step_env.set_seed(SEED)
-            td = step_env.reset()
-            for action in step_actions:
+        def run(n):
+            for _ in range(n):
+                env.set_seed(SEED)
+                td = env.reset()
                 td["action"] = action
-                td = step_env.step(td)["next"]
+                env.step(td)
+
+        return run
+
+    def step_loop(env, actions):
+        """T TorchRL steps per episode (the per-step reference path)."""
+
+        def run(n):
+            for _ in range(n):
+                env.set_seed(SEED)
+                td = env.reset()
+                for action in actions:
+                    td["action"] = action
+                    td = env.step(td)["next"]
+
+        return run
+
+    episodic_torchrl = episodic_loop(torch_env, td_action)
+    step_torchrl = step_loop(step_env, step_actions)
 
     def raw_vector(n):
         for _ in range(n):
@@ -173,20 +186,8 @@ def bench_task(
             for action in batched_actions:
                 vector.step(action)
 
-    def episodic_parallel(n):
-        for _ in range(n):
-            parallel.set_seed(SEED)
-            td = parallel.reset()
-            td["action"] = parallel_action
-            parallel.step(td)
-
-    def step_parallel(n):
-        for _ in range(n):
-            parallel_step.set_seed(SEED)
-            td = parallel_step.reset()
-            for action in parallel_step_actions:
-                td["action"] = action
-                td = parallel_step.step(td)["next"]
+    episodic_parallel = episodic_loop(parallel, parallel_action)
+    step_parallel = step_loop(parallel_step, parallel_step_actions)
 
     paths = {
         "raw gym loop [cpu]": (raw, episodes, T, "cpu"),
