@@ -29,7 +29,7 @@ from torch import Tensor
 
 from torchrl_tce.projections.base import BaseProjection
 from torchrl_tce.projections.gaussian import kl_cov, log_det
-from torchrl_tce.projections.kl_fused import kl_cov_projection_fused, whiten_rows
+from torchrl_tce.projections.kl_fused import kl_cov_projection_fused, reversed_cholesky, whiten_rows
 from torchrl_tce.projections.kl_solver import (
     kl_eta_attach,
     kl_eta_diag,
@@ -46,15 +46,7 @@ QR_FALLBACK_COND = 1e6
 
 def _upper_factor_cholesky(K: Tensor, eta: Tensor) -> Tensor:
     """Lower-triangular ``C^T`` with ``C`` upper and ``C C^T = I + eta K^T K`` (via Cholesky)."""
-    M = K.mT @ K * eta[:, None, None]
-    M.diagonal(dim1=-2, dim2=-1).add_(1.0)
-    chol_rev, info = torch.linalg.cholesky_ex(M.flip(-2, -1))
-    if bool((info != 0).any()):
-        raise ValueError(
-            "KL projection: I + eta K^T K is not numerically positive definite; the new and "
-            "old covariances are too far apart for this dtype (use float64)"
-        )
-    return chol_rev.flip(-2, -1).mT
+    return reversed_cholesky(K.mT @ K, eta).flip(-2, -1).mT
 
 
 def _upper_factor_qr(K: Tensor, eta: Tensor) -> Tensor:

@@ -25,7 +25,7 @@ from torch import Tensor
 
 from torchrl_tce.projections._parallel import batch_parallel
 
-__all__ = ["kl_cov_projection_fused", "whiten_rows"]
+__all__ = ["kl_cov_projection_fused", "reversed_cholesky", "whiten_rows"]
 
 
 def _solve_lower(A: Tensor, B: Tensor) -> Tensor:
@@ -77,18 +77,28 @@ def _psi_(W: Tensor) -> Tensor:
     return W
 
 
+def reversed_cholesky(gram: Tensor, eta: Tensor) -> Tensor:
+    """Lower Cholesky factor of the index-reversed ``M = I + eta K^T K`` (``gram = K^T K``).
+
+    With ``J`` the index reversal and ``R = chol(J M J)``, ``C = J R^T J`` is lower triangular
+    with ``M = C^T C``. Differentiable (it is also used on the autograd fallback path).
+    """
+    M = gram * eta[:, None, None]
+    M.diagonal(dim1=-2, dim2=-1).add_(1.0)
+    chol_rev, info = torch.linalg.cholesky_ex(M.flip(-2, -1))
+    if bool((info != 0).any()):
+        raise ValueError(
+            "KL projection: I + eta K^T K is not numerically positive definite; the new "
+            "and old covariances are too far apart for this dtype (use float64)"
+        )
+    return chol_rev
+
+
 class _FusedKLCovProjection(torch.autograd.Function):
     @staticmethod
     def forward(ctx, K: Tensor, L: Tensor, eta: Tensor, fprime: Tensor, gram: Tensor):  # noqa: D102
         n = K.shape[-1]
-        M = gram * eta[:, None, None]
-        M.diagonal(dim1=-2, dim2=-1).add_(1.0)
-        chol_rev, info = torch.linalg.cholesky_ex(M.flip(-2, -1))
-        if bool((info != 0).any()):
-            raise ValueError(
-                "KL projection: I + eta K^T K is not numerically positive definite; the new "
-                "and old covariances are too far apart for this dtype (use float64)"
-            )
+        chol_rev = reversed_cholesky(gram, eta)
         # M = C^T C with C = J chol(J M J)^T J lower triangular, so C^-1 = J chol(J M J)^-T J.
         # M has eigenvalues >= 1 and is used here only when well conditioned (cond <= 1e6),
         # so the explicit triangular inverse is accurate and turns every later solve
