@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 import scipy.optimize
@@ -366,7 +368,7 @@ def test_fused_path_matches_autograd_path_values_and_gradients():
     with torch.no_grad():
         sol = solve_kl_eta(whitened_eigenvalues(K), eps, rtol=1e-14)
     assert bool((sol.eta > 0).all())
-    fused, kl_after = kl_cov_projection_fused(K, torch.tril(L), sol.eta, sol.fprime)
+    fused, kl_after = kl_cov_projection_fused(torch.tril(L), old_L, sol.eta, sol.fprime)
     ref = _reference_projection(K, torch.tril(L), eps)
     torch.testing.assert_close(fused, ref, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(kl_after, kl_cov(ref.detach(), old_L.detach()), rtol=1e-9, atol=0)
@@ -435,3 +437,53 @@ def test_thread_parallel_lapack_calls_match_serial(monkeypatch):
         torch.set_num_threads(previous)
     for serial, parallel in zip(*results):
         torch.testing.assert_close(parallel, serial, rtol=1e-12, atol=1e-13)
+
+
+def test_pool_threads_run_single_threaded_and_do_not_nest(monkeypatch):
+    import torchrl_tce.projections._parallel as parallel_module
+
+    monkeypatch.setattr(parallel_module, "ENABLED", True)
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        workers = parallel_module.parallel_workers(256, torch.device("cpu"))
+        pool = parallel_module._pool()
+        inside = pool.submit(
+            lambda: (torch.get_num_threads(), parallel_module.parallel_workers(256, torch.device("cpu")))
+        ).result()
+        caller_threads = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(previous)
+    if sys.platform == "linux":  # the OpenMP / MKL runtimes are found through /proc
+        assert parallel_module._POOL_SINGLE_THREADED
+    if parallel_module._POOL_SINGLE_THREADED:
+        assert workers == 2 and inside == (1, 1)
+    else:
+        assert workers == 1
+    assert caller_threads == 2  # the workers' settings are their own
+    assert parallel_module.parallel_workers(256, torch.device("meta")) == 1
+    assert parallel_module.parallel_workers(parallel_module.MIN_ROWS - 1, torch.device("cpu")) == 1
+
+
+@pytest.mark.parametrize("need_old_grad", [False, True])
+def test_fused_blocks_match_one_block(monkeypatch, need_old_grad):
+    import torchrl_tce.projections.kl_fused as fused_module
+    from torchrl_tce.projections.kl_solver import whitened_eigenvalues
+
+    _, L, _, old_L = random_problem((11,), 6, size=0.4, seed=120, mixed=False)
+    L = torch.tril(L)
+    K = torch.linalg.solve_triangular(old_L, L, upper=False)
+    sol = solve_kl_eta(whitened_eigenvalues(K), 0.01, rtol=1e-14)
+    weight = torch.randn(L.shape, dtype=F64, generator=torch.Generator().manual_seed(3))
+    results = []
+    for block_bytes in (1 << 30, 3 * 6 * 6 * 8):  # one block; blocks of 3 rows (last one 2)
+        monkeypatch.setattr(fused_module, "BLOCK_BYTES", block_bytes)
+        L_in = L.clone().requires_grad_(True)
+        old_in = old_L.clone().requires_grad_(need_old_grad)
+        out, kl_after = fused_module.kl_cov_projection_fused(L_in, old_in, sol.eta, sol.fprime)
+        inputs = (L_in, old_in) if need_old_grad else (L_in,)
+        grads = torch.autograd.grad((out * weight).sum(), inputs)
+        results.append((out.detach(), kl_after, *grads))
+    assert fused_module.row_block_size(11, 6, F64, torch.device("cpu")) == 3
+    for one, blocked in zip(*results):
+        torch.testing.assert_close(blocked, one, rtol=1e-13, atol=1e-14)

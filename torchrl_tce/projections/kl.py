@@ -28,8 +28,8 @@ import torch
 from torch import Tensor
 
 from torchrl_tce.projections.base import BaseProjection
-from torchrl_tce.projections.gaussian import kl_cov, log_det
-from torchrl_tce.projections.kl_fused import kl_cov_projection_fused, reversed_cholesky, whiten_rows
+from torchrl_tce.projections.gaussian import kl_cov, log_det, whiten
+from torchrl_tce.projections.kl_fused import kl_cov_projection_fused, reversed_cholesky
 from torchrl_tce.projections.kl_solver import (
     kl_eta_attach,
     kl_eta_diag,
@@ -167,10 +167,11 @@ class KLProjection(BaseProjection):
             lam = (scale / old_scale).square()
             log_lam = 2.0 * (torch.log(scale) - torch.log(old_scale))
             return 0.5 * (lam - 1.0 - log_lam).sum(-1), lam
-        K = whiten_rows(scale, old_scale)
-        log_ratio = log_det(scale) - log_det(old_scale)
-        frob_sq = torch.linalg.vector_norm(K.detach(), dim=(-2, -1)).square()
-        return 0.5 * (frob_sq - n - log_ratio.detach()), K
+        with torch.no_grad():
+            K = whiten(scale, old_scale)
+            log_ratio = log_det(scale) - log_det(old_scale)
+            frob_sq = torch.linalg.vector_norm(K, dim=(-2, -1)).square()
+        return 0.5 * (frob_sq - n - log_ratio), K
 
     def _project_cov_rows(
         self, scale: Tensor, old_scale: Tensor, distance: Tensor, aux: Any
@@ -186,8 +187,9 @@ class KLProjection(BaseProjection):
             cond_m = (1.0 + sol.eta * lam[:, -1]) / (1.0 + sol.eta * lam[:, 0])
         eta, fprime = sol.eta.to(K.dtype), sol.fprime.to(K.dtype)
         if bool((cond_m <= QR_FALLBACK_COND).all()):
-            proj, kl_after = kl_cov_projection_fused(K, scale, eta, fprime, gram)
+            proj, kl_after = kl_cov_projection_fused(scale, old_scale, eta, fprime, K, gram)
             return proj, sol.iterations, kl_after
         # Ill-conditioned rows present: autograd through the QR/Cholesky formula.
+        K = whiten(scale, old_scale)
         eta = kl_eta_attach(K, eta, fprime)
         return kl_projected_scale_tril(scale, K, eta, cond_m), sol.iterations, None
