@@ -175,14 +175,15 @@ def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
     singular values of ``K`` (relative error ~eps x cond(K)), which is slower. ``gram`` may
     pass a precomputed ``K^T K``.
     """
-    K64 = K.to(torch.float64)
     tiny = torch.finfo(torch.float64).tiny
-    gram = K64.mT @ K64 if gram is None else gram.to(torch.float64)
-    lam = batch_parallel(torch.linalg.eigvalsh, gram).clamp_min(tiny)
+    if gram is None:
+        K64 = K.to(torch.float64)
+        gram = K64.mT @ K64
+    lam = batch_parallel(torch.linalg.eigvalsh, gram.to(torch.float64)).clamp_min(tiny)
     ill = lam[:, -1] > _SVD_FALLBACK_COND * lam[:, 0]
     if bool(ill.any()):
         idx = ill.nonzero().squeeze(-1)
-        sv = torch.linalg.svdvals(K64[idx]).flip(-1)
+        sv = torch.linalg.svdvals(K[idx].to(torch.float64)).flip(-1)
         lam = lam.index_copy(0, idx, sv.square().clamp_min(tiny))
     return lam
 
