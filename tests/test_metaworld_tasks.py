@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -38,7 +39,8 @@ def test_protocol_attributes(push):
     assert obs.shape == (39,) and push.context_mask.all()
     assert info == {"is_success": False, "unstable": False, "invalid_action": False}
     data = push.unwrapped.data
-    np.testing.assert_array_equal(push.current_pos, [*data.mocap_pos[0], -1.0])  # gripper open
+    np.testing.assert_array_equal(push.current_pos[:3], data.mocap_pos[0])
+    assert abs(push.current_pos[3]) < 1e-3  # finger joint of the open gripper
     np.testing.assert_array_equal(push.current_vel, np.zeros(4))
     # the goal is observable (last three entries) and within the task's goal space
     goal_space = push.unwrapped.goal_space
@@ -54,6 +56,20 @@ def test_tracking_action_is_the_position_delta_law(push):
     push.step(action)
     np.testing.assert_allclose(push.unwrapped.data.mocap_pos[0], mocap + [0.004, -0.003, 0.01])
     assert push.unwrapped.data.ctrl[0] == 0.5
+
+
+def test_gripper_dof_is_the_finger_joint_position(push):
+    push.reset(seed=2)
+    for _ in range(30):
+        push.step(np.array([0.0, 0.0, 0.0, 1.0]))  # close
+    closed = push.current_pos[3]
+    model, data = push.unwrapped.model, push.unwrapped.data
+    finger = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "r_close")
+    assert closed == data.qpos[model.jnt_qposadr[finger]]
+    assert 0.03 < closed <= model.jnt_range[finger][1] + 1e-3
+    for _ in range(30):
+        push.step(np.array([0.0, 0.0, 0.0, -1.0]))  # open again
+    assert abs(push.current_pos[3]) < 1e-3
 
 
 def test_seeded_resets_are_reproducible():

@@ -38,8 +38,11 @@ class MetaWorldTask(gym.Wrapper):
 
     Trackable-task protocol (:mod:`torchrl_tce.envs.protocol`), 4 DoF:
 
-    - ``current_pos`` = [mocap xyz (the commanded hand position), gripper command];
-      ``current_vel`` = zeros (the MP starts at rest).
+    - ``current_pos`` = [mocap xyz (the commanded hand position), finger joint position
+      (``r_close``, 0 open to 0.04 closed)]; ``current_vel`` = zeros (the MP starts at rest).
+      The gripper DoF thus starts near the neutral command 0 rather than at the open command
+      -1: with -1 the small MP perturbations never close the gripper, and tasks whose reward
+      is gated by a closed gripper (e.g. button-press-topdown) get no signal at all.
     - ``tracking_action(des_pos, des_vel)`` = [clip((xyz_des - mocap xyz) * 100, -1, 1),
       clip(gripper_des, -1, 1)]: the position-delta controller moves the hand target by
       ``action * 0.01`` m per step, so a desired step below 1 cm is reached exactly. It acts
@@ -100,6 +103,8 @@ class MetaWorldTask(gym.Wrapper):
         self.action_scale = float(env.action_scale)
         self._inv_action_scale = 1.0 / self.action_scale
         self.context_mask = np.ones(env.observation_space.shape[0], dtype=bool)
+        finger = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_JOINT, "r_close")
+        self._finger_qpos_adr = int(env.model.jnt_qposadr[finger])
         self._last_obs = np.zeros(env.observation_space.shape[0])
         self._done = True
         self._warning_count = 0
@@ -113,7 +118,7 @@ class MetaWorldTask(gym.Wrapper):
         data = self._data
         pos = np.empty(4)
         pos[:3] = data.mocap_pos[0]
-        pos[3] = data.ctrl[0]
+        pos[3] = data.qpos[self._finger_qpos_adr]
         return pos
 
     @property
