@@ -181,7 +181,9 @@ class TestMetaWorldTracking:
         assert error.max() < 0.01
         assert error[-100:].max() < 0.006  # after settling: the weld's sag only
         # the commanded hand position moves exactly as desired (steps below 1 cm)
-        np.testing.assert_allclose(out["executed_pos"], pos, atol=1e-9)
+        np.testing.assert_allclose(out["executed_pos"][:, :3], pos[:, :3], atol=1e-9)
+        # the gripper DoF is the measured finger joint: it stays open under a ~0 command
+        assert np.abs(out["executed_pos"][:, 3]).max() < 1e-3
 
     def test_unstable_simulation_ends_episode(self):
         class Corrupts(MetaWorldTask):
