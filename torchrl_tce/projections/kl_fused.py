@@ -10,11 +10,12 @@ forward pass is
 
 and ``KL(L~ || L_o) = 1/2 [(1 + eta) ||P||_F^2 - n - n log(1 + eta) - 2 sum log diag P]``
 comes for free. The backward pass propagates the output cotangent through ``X`` and ``C``
-(one Cholesky backward) and adds the implicit-function-theorem term of ``eta``: with
-``w = -(d loss / d eta) / f'(eta)``, the cotangent ``w * df/dP`` is pushed back through the same
-``P = K C^-1`` map, so both contributions share one Cholesky backward; the cotangent of ``K``
-then reaches ``L`` and ``L_o`` through the whitening. Reuse of ``C`` means no refactorisation,
-and no iteration is differentiated.
+(one Cholesky backward) and adds the implicit-function-theorem term ``w df/dK`` of ``eta``
+(``w = -(d loss / d eta) / f'(eta)``, ``df/dK`` in closed form, see
+:mod:`torchrl_tce.projections.kl_solver`), sharing the last product with the Cholesky
+backward: seven batched products in all. The cotangent of ``K`` then reaches ``L`` and ``L_o``
+through the whitening. Reuse of ``C`` means no refactorisation, and no iteration is
+differentiated.
 
 On CPU both passes run over blocks of rows (:func:`row_block_size`), so that a block's dozen
 intermediate matrices come from the cache rather than memory: on the 2-core benchmark machine
@@ -104,35 +105,33 @@ def _forward_block(L: Tensor, K: Tensor, eta: Tensor, gram: Tensor, out: Tensor)
     return kl_after, P, C, C_inv
 
 
-def _backward_block(grad_out, out, P, C, C_inv, eta, fprime):
-    """``(d loss / dK, d loss / dL at fixed K)`` of one block."""
-    eta_b = eta[:, None, None]
+def _backward_block(grad_out, out, K, P, C, C_inv, eta, fprime):
+    """``(d loss / dK, d loss / dL at fixed K)`` of one block (lower triangles meaningful)."""
+    col = (lambda v: v[:, None, None])  # noqa: E731
     grad_out = torch.tril(grad_out)
     C_inv_t = C_inv.mT
     # Output path: L~ = s X, X = L C^-1, so grad_L = s grad C^-T and
-    # grad_C = -tril(X^T grad_L) = -tril(L~^T grad C^-T) (signs folded in below).
+    # grad_C = -tril(X^T grad_L) = -tril(L~^T grad C^-T).
     grad_c = grad_out @ C_inv_t
-    neg_grad_C_out = (out.mT @ grad_c).tril_()
-    grad_L = grad_c.mul_(torch.sqrt(1.0 + eta)[:, None, None])
-    # d loss / d eta at fixed K: through s (<grad, X> / (2 s) = <grad, L~> / (2 (1 + eta))),
-    # and through M (dM/deta = K^T K), using <C^-1 Psi(W) C^-T, K^T K> = <Psi(W), P^T P>.
-    neg_psi_out = _psi_(neg_grad_C_out @ C.mT)
-    grad_eta = _frobenius_inner(grad_out, out) / (2.0 * (1.0 + eta))
-    grad_eta = grad_eta - _frobenius_inner(neg_psi_out, P.mT @ P)
+    neg_grad_C = (out.mT @ grad_c).tril_()
+    grad_L = grad_c.mul_(col(torch.sqrt(1.0 + eta)))
+    # Cholesky backward (M = C^T C): grad_M = -C^-1 Psi C^-T with Psi = Psi(-grad_C C^T). It
+    # reaches K through dM = eta (dK^T K + K^T dK) as -eta B C^-T with B = P (Psi + Psi^T),
+    # and eta through dM/deta = K^T K as -<Psi, P^T P> = -<B, P> / 2 (P^T P is symmetric).
+    psi = _psi_(neg_grad_C @ C.mT)
+    B = P @ (psi + psi.mT)
+    grad_eta = _frobenius_inner(grad_out, out) / (2.0 * (1.0 + eta)) - 0.5 * _frobenius_inner(B, P)
     active = eta > 0
     safe_fprime = torch.where(active, fprime, torch.ones_like(fprime))
-    weight = torch.where(active, -grad_eta / safe_fprime, torch.zeros_like(grad_eta))
-    # IFT path: df/dP = (1 + eta) P - diag(1 / diag P), through P = K C^-1.
-    grad_P = P * ((1.0 + eta) * weight)[:, None, None]
-    grad_P.diagonal(dim1=-2, dim2=-1).sub_(weight[:, None] / torch.diagonal(P, dim1=-2, dim2=-1))
-    grad_K = grad_P @ C_inv_t
-    neg_grad_C_f = (P.mT @ grad_K).tril_()
-    # One Cholesky backward for both paths (M = C^T C): grad_M = C^-1 Psi(grad_C C^T) C^-T,
-    # and dM = eta (dK^T K + K^T dK) adds eta K (grad_M + grad_M^T)
-    # = eta P (Psi + Psi^T) C^-T (as K C^-1 = P).
-    neg_psi = _psi_(neg_grad_C_f @ C.mT).add_(neg_psi_out)
-    sym = (neg_psi + neg_psi.mT).mul_(eta_b)
-    grad_K = torch.baddbmm(grad_K, P @ sym, C_inv_t, alpha=-1.0)
+    w = torch.where(active, -grad_eta / safe_fprime, torch.zeros_like(grad_eta))
+    # Implicit-function-theorem term w df/dK with the closed form (lower triangle)
+    # df/dK = (1 + eta) K M^-2 + eta K M^-1 - diag(1 / diag K), where K M^-1 = P C^-T. Both
+    # terms share the final product with the output path's -eta B C^-T:
+    # grad_K = [w (1 + eta) P C^-T C^-1 + w eta P - eta B] C^-T - w diag(1 / diag K).
+    inner = (P @ C_inv_t) @ C_inv
+    inner.mul_(col(w * (1.0 + eta))).addcmul_(P, col(w * eta)).addcmul_(B, col(-eta))
+    grad_K = inner @ C_inv_t
+    grad_K.diagonal(dim1=-2, dim2=-1).sub_(w[:, None] / torch.diagonal(K, dim1=-2, dim2=-1))
     return grad_K, grad_L
 
 
@@ -164,7 +163,7 @@ class _FusedKLCovProjection(torch.autograd.Function):
 
         def block(lo: int, hi: int, P: Tensor, C: Tensor, C_inv: Tensor) -> None:
             grad_K, grad_L_direct = _backward_block(
-                grad_out[lo:hi], out[lo:hi], P, C, C_inv, eta[lo:hi], fprime[lo:hi]
+                grad_out[lo:hi], out[lo:hi], K[lo:hi], P, C, C_inv, eta[lo:hi], fprime[lo:hi]
             )
             # K = L_o^-1 L: grad_L += L_o^-T grad_K, grad_L_o = -tril(L_o^-T grad_K K^T).
             grad_white = torch.linalg.solve_triangular(old_L[lo:hi].mT, grad_K, upper=True)
