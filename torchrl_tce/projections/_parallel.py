@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["batch_parallel", "parallel_workers"]
+__all__ = ["batch_parallel", "parallel_workers", "run_chunks"]
 
 _LOCK = threading.Lock()
 _POOL: ThreadPoolExecutor | None = None
@@ -119,14 +119,36 @@ def batch_parallel(fn: Callable[..., Tensor], *tensors: Tensor) -> Tensor:
         torch.Size([64, 3])
     """
     rows = tensors[0].shape[0]
-    workers = parallel_workers(rows, tensors[0].device)
     needs_graph = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
-    if workers < 2 or needs_graph:
+    if needs_graph or parallel_workers(rows, tensors[0].device) < 2:
         return fn(*tensors)
+    parts: dict[int, Tensor] = {}
+
+    def chunk(lo: int, hi: int) -> None:
+        parts[lo] = fn(*(t[lo:hi] for t in tensors))
+
+    run_chunks(chunk, rows, tensors[0].device)
+    return torch.cat([parts[lo] for lo in sorted(parts)])
+
+
+def run_chunks(fn: Callable[[int, int], Any], rows: int, device: torch.device) -> None:
+    """``fn(lo, hi)`` on contiguous row chunks covering ``range(rows)``, in parallel where
+    :func:`parallel_workers` allows, without autograd; ``fn`` writes into preallocated outputs.
+
+    Example:
+        >>> out = torch.zeros(64)
+        >>> def fill(lo, hi):
+        ...     out[lo:hi] = torch.arange(lo, hi)
+        >>> run_chunks(fill, 64, out.device)
+        >>> bool(torch.equal(out, torch.arange(64.0)))
+        True
+    """
+    workers = parallel_workers(rows, device)
+    if workers < 2:
+        _call_no_grad(fn, 0, rows)
+        return
     bounds = [rows * i // workers for i in range(workers + 1)]
     pool = _pool()
-    futures = [
-        pool.submit(_call_no_grad, fn, *(t[lo:hi] for t in tensors))
-        for lo, hi in zip(bounds[:-1], bounds[1:])
-    ]
-    return torch.cat([f.result() for f in futures])
+    futures = [pool.submit(_call_no_grad, fn, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    for future in futures:
+        future.result()

@@ -31,10 +31,10 @@ from torchrl_tce.projections.base import BaseProjection
 from torchrl_tce.projections.gaussian import kl_cov, log_det, whiten
 from torchrl_tce.projections.kl_fused import kl_cov_projection_fused, reversed_cholesky
 from torchrl_tce.projections.kl_solver import (
+    gram_and_whitened_eigenvalues,
     kl_eta_attach,
     kl_eta_diag,
     solve_kl_eta,
-    whitened_eigenvalues,
 )
 
 __all__ = ["KLProjection", "kl_projected_scale_tril", "kl_projected_std"]
@@ -181,8 +181,7 @@ class KLProjection(BaseProjection):
             return kl_projected_std(scale, aux, eta), iters, None
         K = aux
         with torch.no_grad():
-            gram = K.mT @ K  # shared by the eigenvalues and M = I + eta K^T K
-            lam = whitened_eigenvalues(K, gram)
+            gram, lam = gram_and_whitened_eigenvalues(K)  # gram also gives M = I + eta K^T K
             sol = solve_kl_eta(lam, self.eps_cov, rtol=self.rtol, max_iter=self.max_iter)
             cond_m = (1.0 + sol.eta * lam[:, -1]) / (1.0 + sol.eta * lam[:, 0])
         eta, fprime = sol.eta.to(K.dtype), sol.fprime.to(K.dtype)

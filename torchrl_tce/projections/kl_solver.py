@@ -37,7 +37,7 @@ import math
 import torch
 from torch import Tensor
 
-from torchrl_tce.projections._parallel import batch_parallel
+from torchrl_tce.projections._parallel import batch_parallel, run_chunks
 
 __all__ = [
     "KLEtaSolution",
@@ -47,6 +47,7 @@ __all__ = [
     "kl_eta_attach",
     "kl_dual_terms",
     "whitened_eigenvalues",
+    "gram_and_whitened_eigenvalues",
 ]
 
 
@@ -167,6 +168,18 @@ def solve_kl_eta(
 _SVD_FALLBACK_COND = 1e7
 
 
+def _svd_fallback(K: Tensor, lam: Tensor) -> Tensor:
+    """Eigenvalues of ill-conditioned rows (``lam`` from ``eigvalsh``) recomputed by an SVD."""
+    tiny = torch.finfo(torch.float64).tiny
+    lam = lam.clamp_min(tiny)
+    ill = lam[:, -1] > _SVD_FALLBACK_COND * lam[:, 0]
+    if bool(ill.any()):
+        idx = ill.nonzero().squeeze(-1)
+        sv = torch.linalg.svdvals(K[idx].to(torch.float64)).flip(-1)
+        lam = lam.index_copy(0, idx, sv.square().clamp_min(tiny))
+    return lam
+
+
 def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
     """Eigenvalues of ``K K^T`` (equivalently of ``K^T K``) in float64, clamped positive.
 
@@ -175,17 +188,31 @@ def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
     singular values of ``K`` (relative error ~eps x cond(K)), which is slower. ``gram`` may
     pass a precomputed ``K^T K``.
     """
-    tiny = torch.finfo(torch.float64).tiny
     if gram is None:
-        K64 = K.to(torch.float64)
-        gram = K64.mT @ K64
-    lam = batch_parallel(torch.linalg.eigvalsh, gram.to(torch.float64)).clamp_min(tiny)
-    ill = lam[:, -1] > _SVD_FALLBACK_COND * lam[:, 0]
-    if bool(ill.any()):
-        idx = ill.nonzero().squeeze(-1)
-        sv = torch.linalg.svdvals(K[idx].to(torch.float64)).flip(-1)
-        lam = lam.index_copy(0, idx, sv.square().clamp_min(tiny))
-    return lam
+        return gram_and_whitened_eigenvalues(K)[1]
+    return _svd_fallback(K, batch_parallel(torch.linalg.eigvalsh, gram.to(torch.float64)))
+
+
+def gram_and_whitened_eigenvalues(K: Tensor) -> tuple[Tensor, Tensor]:
+    """``(K^T K in K's dtype, eigenvalues in float64)``, both computed per row chunk on the
+    projection thread pool (:mod:`torchrl_tce.projections._parallel`).
+
+    Example:
+        >>> K = torch.diag(torch.tensor([2.0, 0.5], dtype=torch.float64))[None]
+        >>> gram, lam = gram_and_whitened_eigenvalues(K)
+        >>> gram[0].diagonal(), lam
+        (tensor([4.0000, 0.2500], dtype=torch.float64), tensor([[0.2500, 4.0000]], dtype=torch.float64))
+    """
+    gram = torch.empty_like(K)
+    lam = torch.empty(K.shape[:-1], dtype=torch.float64, device=K.device)
+
+    def chunk(lo: int, hi: int) -> None:
+        block = gram[lo:hi]
+        torch.matmul(K[lo:hi].mT, K[lo:hi], out=block)
+        lam[lo:hi] = torch.linalg.eigvalsh(block.to(torch.float64))
+
+    run_chunks(chunk, K.shape[0], K.device)
+    return gram, _svd_fallback(K, lam)
 
 
 def whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
