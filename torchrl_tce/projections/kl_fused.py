@@ -20,8 +20,8 @@ differentiated.
 On CPU both passes run over blocks of rows (:func:`row_block_size`), so that a block's dozen
 intermediate matrices come from the cache rather than memory: on the 2-core benchmark machine
 the blocked backward of 256 float64 rows of dimension 63 took about 60% of the time of the
-whole-batch one. (Splitting the blocks across threads gained nothing there: the small-matrix
-products are compute bound once cached.)
+whole-batch one. (Running the blocks on the projection thread pool instead gained nothing
+there.)
 
 The result equals :func:`torchrl_tce.projections.kl.kl_projected_scale_tril` with
 :func:`torchrl_tce.projections.kl_solver.kl_eta_attach` (tested to agree, values and gradients).
@@ -56,6 +56,11 @@ def _frobenius_inner(A: Tensor, B: Tensor) -> Tensor:
     """Row-wise ``<A, B>_F`` of ``[R, n, n]`` stacks (an elementwise product: batched einsum is
     several times slower on CPU here)."""
     return (A * B).sum((-2, -1))
+
+
+def _per_row(values: Tensor) -> Tensor:
+    """``[R]`` values as ``[R, 1, 1]``, to scale the matrices of a ``[R, n, n]`` stack."""
+    return values[:, None, None]
 
 
 def _psi_(W: Tensor) -> Tensor:
@@ -107,14 +112,13 @@ def _forward_block(L: Tensor, K: Tensor, eta: Tensor, gram: Tensor, out: Tensor)
 
 def _backward_block(grad_out, out, K, P, C, C_inv, eta, fprime):
     """``(d loss / dK, d loss / dL at fixed K)`` of one block (lower triangles meaningful)."""
-    col = (lambda v: v[:, None, None])  # noqa: E731
     grad_out = torch.tril(grad_out)
     C_inv_t = C_inv.mT
     # Output path: L~ = s X, X = L C^-1, so grad_L = s grad C^-T and
     # grad_C = -tril(X^T grad_L) = -tril(L~^T grad C^-T).
     grad_c = grad_out @ C_inv_t
     neg_grad_C = (out.mT @ grad_c).tril_()
-    grad_L = grad_c.mul_(col(torch.sqrt(1.0 + eta)))
+    grad_L = grad_c.mul_(_per_row(torch.sqrt(1.0 + eta)))
     # Cholesky backward (M = C^T C): grad_M = -C^-1 Psi C^-T with Psi = Psi(-grad_C C^T). It
     # reaches K through dM = eta (dK^T K + K^T dK) as -eta B C^-T with B = P (Psi + Psi^T),
     # and eta through dM/deta = K^T K as -<Psi, P^T P> = -<B, P> / 2 (P^T P is symmetric).
@@ -129,7 +133,7 @@ def _backward_block(grad_out, out, K, P, C, C_inv, eta, fprime):
     # terms share the final product with the output path's -eta B C^-T:
     # grad_K = [w (1 + eta) P C^-T C^-1 + w eta P - eta B] C^-T - w diag(1 / diag K).
     inner = (P @ C_inv_t) @ C_inv
-    inner.mul_(col(w * (1.0 + eta))).addcmul_(P, col(w * eta)).addcmul_(B, col(-eta))
+    inner.mul_(_per_row(w * (1.0 + eta))).addcmul_(P, _per_row(w * eta)).addcmul_(B, _per_row(-eta))
     grad_K = inner @ C_inv_t
     grad_K.diagonal(dim1=-2, dim2=-1).sub_(w[:, None] / torch.diagonal(K, dim1=-2, dim2=-1))
     return grad_K, grad_L
@@ -140,16 +144,14 @@ class _FusedKLCovProjection(torch.autograd.Function):
     def forward(ctx, L: Tensor, old_L: Tensor, K: Tensor, eta: Tensor, fprime: Tensor, gram: Tensor):  # noqa: D102
         rows, n = K.shape[0], K.shape[-1]
         step = row_block_size(rows, n, K.dtype, K.device)
-        blocks = [(lo, min(rows, lo + step)) for lo in range(0, rows, step)]
         out = torch.empty_like(K)
         kl_after = K.new_empty(rows)
-
-        def block(lo: int, hi: int) -> tuple[int, int, Tensor, Tensor, Tensor]:
+        ctx.blocks = []
+        for lo in range(0, rows, step):
+            hi = min(rows, lo + step)
             kl_blk, P, C, C_inv = _forward_block(L[lo:hi], K[lo:hi], eta[lo:hi], gram[lo:hi], out[lo:hi])
             kl_after[lo:hi] = kl_blk
-            return lo, hi, P, C, C_inv
-
-        ctx.blocks = [block(lo, hi) for lo, hi in blocks]
+            ctx.blocks.append((lo, hi, P, C, C_inv))
         ctx.save_for_backward(out, old_L, K, eta, fprime)
         ctx.mark_non_differentiable(kl_after)
         return out, kl_after
@@ -160,8 +162,7 @@ class _FusedKLCovProjection(torch.autograd.Function):
         need_L, need_old = ctx.needs_input_grad[:2]
         grad_L = torch.empty_like(out)
         grad_old = torch.empty_like(out) if need_old else None
-
-        def block(lo: int, hi: int, P: Tensor, C: Tensor, C_inv: Tensor) -> None:
+        for lo, hi, P, C, C_inv in ctx.blocks:
             grad_K, grad_L_direct = _backward_block(
                 grad_out[lo:hi], out[lo:hi], K[lo:hi], P, C, C_inv, eta[lo:hi], fprime[lo:hi]
             )
@@ -170,9 +171,6 @@ class _FusedKLCovProjection(torch.autograd.Function):
             torch.add(grad_L_direct, grad_white, out=grad_L[lo:hi])
             if need_old:
                 torch.tril(grad_white @ K[lo:hi].mT, out=grad_old[lo:hi]).neg_()
-
-        for lo, hi, *saved in ctx.blocks:
-            block(lo, hi, *saved)
         return (grad_L if need_L else None), grad_old, None, None, None, None
 
 

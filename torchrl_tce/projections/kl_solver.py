@@ -189,7 +189,7 @@ def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
     pass a precomputed ``K^T K``.
     """
     if gram is None:
-        return gram_and_whitened_eigenvalues(K)[1]
+        return gram_and_whitened_eigenvalues(K.to(torch.float64))[1]
     return _svd_fallback(K, batch_parallel(torch.linalg.eigvalsh, gram.to(torch.float64)))
 
 
