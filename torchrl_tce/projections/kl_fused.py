@@ -99,8 +99,7 @@ def _forward_block(L: Tensor, K: Tensor, eta: Tensor, gram: Tensor, out: Tensor)
     C_inv = torch.linalg.solve_triangular(chol_rev, eye, upper=False).flip(-2, -1).mT
     C = chol_rev.flip(-2, -1).mT
     P = K @ C_inv
-    torch.matmul(L, C_inv, out=out)
-    out.mul_(torch.sqrt(1.0 + eta)[:, None, None])  # L~ = s X with X = L C^-1
+    torch.mul(L @ C_inv, _per_row(torch.sqrt(1.0 + eta)), out=out)  # L~ = s X with X = L C^-1
     kl_after = 0.5 * (
         (1.0 + eta) * torch.linalg.vector_norm(P, dim=(-2, -1)).square()
         - n

@@ -208,7 +208,7 @@ def gram_and_whitened_eigenvalues(K: Tensor) -> tuple[Tensor, Tensor]:
 
     def chunk(lo: int, hi: int) -> None:
         block = gram[lo:hi]
-        torch.matmul(K[lo:hi].mT, K[lo:hi], out=block)
+        block.copy_(K[lo:hi].mT @ K[lo:hi])
         lam[lo:hi] = torch.linalg.eigvalsh(block.to(torch.float64))
 
     run_chunks(chunk, K.shape[0], K.device)
