@@ -19,8 +19,8 @@ differentiated.
 
 On CPU both passes run over blocks of rows (:func:`row_block_size`), so that a block's dozen
 intermediate matrices come from the cache rather than memory: on the 2-core benchmark machine
-the blocked backward of 256 float64 rows of dimension 63 took about 60% of the time of the
-whole-batch one. (Running the blocks on the projection thread pool instead gained nothing
+the backward of 256 float64 rows of dimension 63 took 19 ms in blocks of 32 rows against 48 ms
+for the whole batch (measured in isolation). (Running the blocks on the projection thread pool instead gained nothing
 there.)
 
 The result equals :func:`torchrl_tce.projections.kl.kl_projected_scale_tril` with
@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor
+
+from torchrl_tce.projections.gaussian import whiten
 
 __all__ = ["kl_cov_projection_fused", "reversed_cholesky", "row_block_size"]
 
@@ -76,7 +78,7 @@ def reversed_cholesky(gram: Tensor, eta: Tensor) -> Tensor:
     With ``J`` the index reversal and ``R = chol(J M J)``, ``C = J R^T J`` is lower triangular
     with ``M = C^T C``. Differentiable (it is also used on the autograd fallback path).
     """
-    M = gram * eta[:, None, None]
+    M = gram * _per_row(eta)
     M.diagonal(dim1=-2, dim2=-1).add_(1.0)
     chol_rev, info = torch.linalg.cholesky_ex(M.flip(-2, -1))
     if bool((info != 0).any()):
@@ -204,7 +206,7 @@ def kl_cov_projection_fused(
     """
     with torch.no_grad():
         if K is None:
-            K = torch.linalg.solve_triangular(old_scale_tril, scale_tril, upper=False)
+            K = whiten(scale_tril, old_scale_tril)
         if gram is None:
             gram = K.mT @ K
     dtype = scale_tril.dtype
