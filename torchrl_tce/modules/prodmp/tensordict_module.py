@@ -4,19 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_tce.layout import batch_scalar
 from torchrl_tce.modules.prodmp.primitive import ProDMP
-
-
-def batch_scalar(value: torch.Tensor, batch_shape: torch.Size | tuple) -> torch.Tensor:
-    """A per-element scalar ``[*batch]``, accepting TorchRL's ``[*batch, 1]`` layout too."""
-    if value.shape == (*batch_shape, 1):
-        return value.squeeze(-1)
-    return value
 
 
 class _ControlGridTrajectory(nn.Module):
