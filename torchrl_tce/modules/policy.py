@@ -127,14 +127,15 @@ def make_mp_actor(
     num_steps: int,
     context_key: str = "observation",
     params_key: str = "mp_params",
-    log_prob_key: str = "mp_log_prob",
+    log_prob_key: str | None = None,
     action_keys: Sequence = (("action", "pos"), ("action", "vel")),
     boundary_keys: Sequence = ("init_time", "init_pos", "init_vel"),
 ) -> tuple[ProbabilisticActor, TensorDictSequential]:
     """Builds the parameter actor and the full policy (actor followed by the ProDMP).
 
-    The actor reads ``context_key`` and writes ``loc``, ``scale_tril``, ``params_key`` and
-    ``log_prob_key``; the policy additionally writes the desired trajectory at
+    The actor reads ``context_key`` and writes ``loc``, ``scale_tril`` and ``params_key`` (and
+    the parameters' log-probability at ``log_prob_key`` if one is given; TCE's loss does not use
+    it: it scores segments); the policy additionally writes the desired trajectory at
     ``action_keys``. Under ``ExplorationType.DETERMINISTIC`` the parameters are the mean.
 
     Returns:
@@ -149,8 +150,8 @@ def make_mp_actor(
         in_keys=["loc", "scale_tril"],
         out_keys=[params_key],
         distribution_class=MultivariateNormal,
-        return_log_prob=True,
-        log_prob_key=log_prob_key,
+        return_log_prob=log_prob_key is not None,
+        **({"log_prob_key": log_prob_key} if log_prob_key is not None else {}),
     )
     trajectory = ProDMPModule(prodmp, num_steps=num_steps,
                               in_keys=[params_key, *boundary_keys], out_keys=list(action_keys))

@@ -10,11 +10,22 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
+from torchrl.objectives.value import ValueEstimatorBase
 
+from torchrl_tce.layout import batch_scalar, require
 from torchrl_tce.modules.prodmp import ProDMP
-from torchrl_tce.modules.prodmp.tensordict_module import batch_scalar
 from torchrl_tce.projections import BaseProjection, gaussian_entropy
 from torchrl_tce.value import SegmentAdvantage
+
+# TorchRL's estimator types map onto the lambda of the step critic targets of SegmentAdvantage
+# (TD(0) = GAE with lambda 0, TD(1) = lambda 1); None: the lambda given (default 0.95).
+_ESTIMATOR_LAMBDA = {
+    ValueEstimators.TD0: 0.0,
+    ValueEstimators.TD1: 1.0,
+    ValueEstimators.TDLambda: None,
+    ValueEstimators.GAE: None,
+}
 
 
 def _shared_rows(value: torch.Tensor, batch_ndim: int) -> torch.Tensor | None:
@@ -32,49 +43,70 @@ def _all_rows_equal(value: torch.Tensor) -> bool:
 class TCELoss(LossModule):
     """TCE loss: trust-region projected policy scored on trajectory segments, and its critic.
 
-    Per episode ``n`` the policy gives ``(mu, L) = pi(context)``; the projection layer maps it to
+    Per episode ``n`` the actor gives ``(mu, L) = pi(context)``; the projection layer maps it to
     ``(mu~, L~)`` inside the trust region around the old ``(mu_old, L_old)`` stored with the
-    episode; each segment's log-likelihood is the joint Gaussian of the desired positions at its
-    two boundary times (:meth:`ProDMP.segment_distribution`). The objective is
+    episode (``loc`` / ``scale_tril``, written by the policy at collection). Each segment's
+    log-likelihood is the joint Gaussian of the desired positions at its two boundary times
+    (:meth:`ProDMP.segment_distribution`); the positions are read from the episode's desired
+    trajectory (``("action", "pos")``) at the segment's boundary indices, whose times are
+    ``init_time + (index + 1) dt``. The objective is
 
-    ``-mean_{n,j}[exp(logp~_nj - logp_old_nj) A_nj] - c_H H(pi~) + beta_TR * mean_n[d(pi, sg pi~)]``
+    ``-mean_{n,j valid}[exp(logp~_nj - logp_old_nj) A_nj] - c_H H(pi~) + beta_TR * mean_n[d(pi, sg pi~)]``
 
-    (no ratio clipping), and the critic loss is the masked MSE of the step values against the
-    GAE targets written by the value estimator (:class:`~torchrl_tce.value.SegmentAdvantage`).
+    (no ratio clipping; segments after the end of an episode are left out, see
+    :class:`~torchrl_tce.value.SegmentAdvantage`), and the critic loss is the masked MSE of the
+    step values against the value targets.
+
+    Like TorchRL's own losses, ``loss(td)`` computes what it needs on a shallow clone of ``td``:
+    the value estimator runs when the segment advantages or the value targets are missing, and
+    the old segment log-likelihoods are computed from the stored old policy unless
+    :meth:`old_segment_log_prob` cached them in the segment container (which a new draw of the
+    segments replaces). The segments themselves come from
+    :class:`~torchrl_tce.transforms.SegmentSampler`.
 
     Args:
-        actor_network: module reading the context and writing ``loc`` ``[N, P]`` and
-            ``scale_tril`` ``[N, P, P]`` (an expanded shared factor is detected and used once).
+        actor_network: the module reading the context (its ``in_keys``) and writing ``loc``
+            ``[N, P]`` and ``scale_tril`` ``[N, P, P]`` (an expanded shared factor is detected
+            and used once), or the ``ProbabilisticActor`` built on it (its distribution
+            parameters are used, nothing is sampled).
         critic_network: step-level critic (see :class:`SegmentAdvantage`).
         prodmp: the movement primitive of the policy.
         projection: trust-region projection (``make_projection("kl", ...)``; ``"none"`` for the
-            unprojected ablation).
+            unprojected ablation). Its entropy schedule, if any, is evaluated at
+            :attr:`iteration`.
         entropy_coef: ``c_H``.
         critic_coef: factor of the critic loss in :meth:`forward`.
         segment_reg: relative regularisation of the segment covariances.
+
+    Attributes:
+        iteration: training iteration (int64 buffer) passed to the projection as ``step``;
+            increment it once per training iteration (``loss.iteration += 1``) when an entropy
+            schedule is used.
 
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
         >>> from torchrl_tce.modules import ProDMP
-        >>> from torchrl_tce.modules.policy import GaussianMPPolicyNet
+        >>> from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
         >>> from torchrl_tce.projections import make_projection
+        >>> from torchrl_tce.transforms import SegmentSampler
         >>> mp = ProDMP(num_dof=2, num_basis=3, tau=1.0, dt=0.05)
-        >>> actor = TensorDictModule(GaussianMPPolicyNet(3, mp.num_params, hidden=[16]),
-        ...                          in_keys=["observation"], out_keys=["loc", "scale_tril"])
-        >>> critic = TensorDictModule(torch.nn.Linear(4, 1), in_keys=["step_obs"], out_keys=["state_value"])
+        >>> actor, policy = make_mp_actor(GaussianMPPolicyNet(3, mp.num_params, hidden=[16]), mp, 20)
+        >>> critic = TensorDictModule(torch.nn.Linear(4, 1), in_keys=[("next", "step_obs")],
+        ...                           out_keys=[("next", "step_value")])
         >>> loss = TCELoss(actor, critic, mp, make_projection("kl", eps_mean=0.05, eps_cov=5e-4))
-        >>> N, K = 6, 4
-        >>> td = TensorDict({"observation": torch.randn(N, 3), "init_time": torch.zeros(N),
+        >>> N, T = 6, 20
+        >>> td = TensorDict({"observation": torch.randn(N, 3), "init_time": torch.zeros(N, 1),
         ...     "init_pos": torch.zeros(N, 2), "init_vel": torch.zeros(N, 2),
-        ...     "segment_times": torch.linspace(0.05, 1.0, K + 1).unfold(0, 2, 1).expand(N, K, 2),
-        ...     "segment_pos": torch.randn(N, K, 2, 2), "segment_advantage": torch.randn(N, K),
-        ...     ("next", "step_obs"): torch.randn(N, 21, 4),
-        ...     ("next", "step", "value_target"): torch.randn(N, 20, 1),
-        ...     ("next", "step", "valid"): torch.ones(N, 20, dtype=torch.bool)}, [N])
+        ...     ("next", "step_obs"): torch.randn(N, T + 1, 4),
+        ...     ("next", "step", "reward"): torch.randn(N, T, 1),
+        ...     ("next", "step", "done"): torch.zeros(N, T, 1, dtype=torch.bool),
+        ...     ("next", "step", "terminated"): torch.zeros(N, T, 1, dtype=torch.bool),
+        ...     ("next", "step", "valid"): torch.ones(N, T, dtype=torch.bool)}, [N])
         >>> with torch.no_grad():
-        ...     _ = td.update(actor(td.select("observation")))
+        ...     td = policy(td)  # samples a trajectory per episode, stores loc / scale_tril
+        >>> td = SegmentSampler(num_steps=T, num_boundaries=5, seed=0)(td)
         >>> out = loss(td)
         >>> sorted(k for k in out.keys() if k.startswith("loss"))
         ['loss_critic', 'loss_entropy', 'loss_objective', 'loss_trust_region']
@@ -82,31 +114,36 @@ class TCELoss(LossModule):
 
     @dataclass
     class _AcceptedKeys:
-        """Tensordict keys read by the loss; change them with ``set_keys``."""
+        """Tensordict keys read by the loss; change them with ``set_keys``.
 
-        observation: NestedKey = "observation"
+        The estimator's keys (``value``, ``reward``, ``done``, ``terminated``, ``valid``,
+        ``advantage``, ``value_target``, ``segment_index``, ``segment_advantage``,
+        ``segment_valid``) are forwarded to it.
+        """
+
         loc: NestedKey = "loc"
         scale_tril: NestedKey = "scale_tril"
+        action: NestedKey = ("action", "pos")
         init_time: NestedKey = "init_time"
         init_pos: NestedKey = "init_pos"
         init_vel: NestedKey = "init_vel"
-        segment_times: NestedKey = "segment_times"
-        segment_pos: NestedKey = "segment_pos"
-        segment_advantage: NestedKey = "segment_advantage"
-        old_segment_log_prob: NestedKey = "old_segment_log_prob"
-        step_obs: NestedKey = ("next", "step_obs")
+        segment_index: NestedKey = ("segments", "index")
+        segment_advantage: NestedKey = ("segments", "advantage")
+        segment_valid: NestedKey = ("segments", "valid")
+        old_segment_log_prob: NestedKey = ("segments", "old_log_prob")
+        value: NestedKey = ("next", "step_value")
         value_target: NestedKey = ("next", "step", "value_target")
         valid: NestedKey = ("next", "step", "valid")
-        value: NestedKey = "state_value"
-        # keys of the value estimator (forwarded by make_value_estimator)
         reward: NestedKey = ("next", "step", "reward")
         done: NestedKey = ("next", "step", "done")
         terminated: NestedKey = ("next", "step", "terminated")
         advantage: NestedKey = ("next", "step", "advantage")
-        segment_index: NestedKey = "segment_index"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
+    default_value_estimator = ValueEstimators.GAE
+    _ESTIMATOR_KEYS = ("value", "reward", "done", "terminated", "valid", "advantage",
+                       "value_target", "segment_index", "segment_advantage", "segment_valid")
 
     def __init__(
         self,
@@ -122,6 +159,8 @@ class TCELoss(LossModule):
         super().__init__()
         if not isinstance(projection, BaseProjection):
             raise TypeError(f"projection must be a BaseProjection, got {type(projection).__name__}")
+        if not isinstance(prodmp, ProDMP):
+            raise TypeError(f"prodmp must be a ProDMP, got {type(prodmp).__name__}")
         for name, value in (("entropy_coef", entropy_coef), ("critic_coef", critic_coef),
                             ("segment_reg", segment_reg)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -133,58 +172,114 @@ class TCELoss(LossModule):
         self.entropy_coef = float(entropy_coef)
         self.critic_coef = float(critic_coef)
         self.segment_reg = float(segment_reg)
+        self.register_buffer("iteration", torch.zeros((), dtype=torch.int64))
+        critic_out = getattr(critic_network, "out_keys", None)
+        if critic_out is not None and len(critic_out) == 1:
+            self.set_keys(value=critic_out[0])
 
-    # ------------------------------------------------------------ value estimator
+    # ------------------------------------------------------------ keys
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        found = [*self.actor_network.in_keys, keys.loc, keys.scale_tril, keys.action,
+                 keys.init_time, keys.init_pos, keys.init_vel, *self.value_estimator.in_keys]
+        return list(dict.fromkeys(found))
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        return ["loss_objective", "loss_trust_region", "loss_entropy", "loss_critic", "entropy",
+                "ratio_mean", "ratio_max", "ratio_min", "log_ratio_abs"]
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:
             self._value_estimator.set_keys(**self._estimator_keys())
 
     def _estimator_keys(self) -> dict[str, NestedKey]:
-        keys = self.tensor_keys
-        return dict(step_obs=keys.step_obs, reward=keys.reward, done=keys.done,
-                    terminated=keys.terminated, valid=keys.valid, advantage=keys.advantage,
-                    value_target=keys.value_target, value=keys.value,
-                    segment_index=keys.segment_index, segment_advantage=keys.segment_advantage)
+        return {name: getattr(self.tensor_keys, name) for name in self._ESTIMATOR_KEYS}
 
+    # ------------------------------------------------------------ value estimator
     def make_value_estimator(self, value_type=None, **hyperparams) -> TCELoss:
         """Builds the :class:`SegmentAdvantage` estimator on this loss's critic.
 
-        ``hyperparams`` go to :class:`SegmentAdvantage` (``gamma``, ``lmbda``, ``mode``,
-        ``normalize``, ``bootstrap_truncated``). ``value_type`` must be None or
-        ``SegmentAdvantage``.
+        Args:
+            value_type: ``None`` (the default, :attr:`default_value_estimator`), a
+                :class:`~torchrl.objectives.utils.ValueEstimators` member or its string alias:
+                ``GAE`` / ``TDLambda`` (critic targets with the given ``lmbda``), ``TD0``
+                (``lmbda=0``) or ``TD1`` (``lmbda=1``); a :class:`SegmentAdvantage` instance
+                (used as it is, with this loss's keys) or subclass (built with
+                ``hyperparams``).
+            **hyperparams: :class:`SegmentAdvantage` arguments (``gamma``, ``lmbda``, ``mode``,
+                ``normalize``, ``bootstrap_truncated``, ``device``).
         """
-        if value_type not in (None, SegmentAdvantage):
-            raise ValueError(f"TCELoss supports the SegmentAdvantage estimator only, got {value_type}")
-        self._value_estimator = SegmentAdvantage(value_network=self.critic_network, **hyperparams)
-        self._value_estimator.set_keys(**self._estimator_keys())
+        if value_type is None:
+            value_type = self.default_value_estimator
+        if isinstance(value_type, SegmentAdvantage):
+            estimator = value_type
+        elif isinstance(value_type, type) and issubclass(value_type, SegmentAdvantage):
+            estimator = value_type(value_network=self.critic_network, **hyperparams)
+        elif isinstance(value_type, ValueEstimatorBase) or isinstance(value_type, type):
+            name = value_type.__name__ if isinstance(value_type, type) else type(value_type).__name__
+            raise TypeError(
+                f"TCELoss needs per-segment advantages from a SegmentAdvantage estimator, got {name}"
+            )
+        else:
+            if isinstance(value_type, str):
+                value_type = next((v for v in ValueEstimators if v.name.lower() == value_type.lower()),
+                                  value_type)
+            if value_type not in _ESTIMATOR_LAMBDA:
+                raise NotImplementedError(
+                    f"value estimator {value_type} is not available for TCELoss; use one of "
+                    f"{[v.name for v in _ESTIMATOR_LAMBDA]} or a SegmentAdvantage"
+                )
+            fixed = _ESTIMATOR_LAMBDA[value_type]
+            if fixed is not None:
+                if hyperparams.get("lmbda", fixed) != fixed:
+                    raise ValueError(f"{value_type.name} fixes lmbda={fixed}, got {hyperparams['lmbda']}")
+                hyperparams["lmbda"] = fixed
+            estimator = SegmentAdvantage(value_network=self.critic_network, **hyperparams)
+        self._value_estimator = estimator
+        self.value_type = value_type if not isinstance(value_type, SegmentAdvantage) else type(value_type)
+        estimator.set_keys(**self._estimator_keys())
         return self
-
-    def _default_value_estimator(self) -> None:
-        self.make_value_estimator()
 
     # ------------------------------------------------------------ pieces
     def _segment_inputs(self, tensordict: TensorDictBase):
+        """Segment times ``[N, K, 2]`` (or ``[K, 2]`` when the batch shares them), the boundary
+        positions ``[N, K, 2, D]`` and the boundary condition."""
         keys = self.tensor_keys
-        times = tensordict.get(keys.segment_times)
-        init_time = tensordict.get(keys.init_time)
-        init_time = batch_scalar(init_time, times.shape[:-2])
-        # Same segment times and start time for the whole batch: the segment covariances then
-        # depend on the episode only through L and are computed once for a shared L.
-        if times.ndim == 3 and _all_rows_equal(times) and _all_rows_equal(init_time[:, None]):
+        index = require(tensordict, keys.segment_index, "SegmentSampler")
+        pos = require(tensordict, keys.action, "the policy (the desired trajectory)")
+        init_time = require(tensordict, keys.init_time, "the episodic env")
+        init_pos = require(tensordict, keys.init_pos, "the episodic env")
+        init_vel = require(tensordict, keys.init_vel, "the episodic env")
+        batch = index.shape[:-2]
+        if pos.shape[:-2] != batch or int(index.max()) >= pos.shape[-2] or int(index.min()) < 0:
+            raise ValueError(
+                f"{keys.segment_index} {tuple(index.shape)} does not index the trajectory "
+                f"{keys.action} {tuple(pos.shape)}"
+            )
+        init_time = batch_scalar(init_time, batch)
+        positions = torch.take_along_dim(pos, index.flatten(-2)[..., None], dim=-2)
+        positions = positions.unflatten(-2, index.shape[-2:])
+        times = init_time[..., None, None] + (index + 1).to(init_time.dtype) * self.prodmp.dt
+        # Same segment times for the whole batch: the segment covariances then depend on the
+        # episode only through L and are computed once for a shared L.
+        if index.ndim == 3 and _all_rows_equal(index) and _all_rows_equal(init_time[:, None]):
             times, init_time = times[0], init_time[0]
-        return times, init_time, tensordict.get(keys.init_pos), tensordict.get(keys.init_vel)
+        return times, positions, init_time, init_pos, init_vel
 
     def segment_log_prob(self, tensordict: TensorDictBase, loc: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
         """Log-likelihood ``[N, K]`` of the episodes' segment positions under ``N(loc, L L^T)``."""
-        times, init_time, init_pos, init_vel = self._segment_inputs(tensordict)
+        times, positions, init_time, init_pos, init_vel = self._segment_inputs(tensordict)
+        if not bool(torch.isfinite(positions).all()):
+            raise ValueError(f"{self.tensor_keys.action} holds non-finite positions at segment boundaries")
         dist = self.prodmp.segment_distribution(times, loc, scale_tril, init_time, init_pos,
                                                 init_vel, reg=self.segment_reg)
-        values = ProDMP.flatten_dof_major(tensordict.get(self.tensor_keys.segment_pos))
-        return dist.log_prob(values)
+        return dist.log_prob(ProDMP.flatten_dof_major(positions))
 
     def _old_policy(self, tensordict: TensorDictBase, shared: bool):
-        loc = tensordict.get(self.tensor_keys.loc)
-        scale_tril = tensordict.get(self.tensor_keys.scale_tril)
+        loc = require(tensordict, self.tensor_keys.loc, "the policy at collection")
+        scale_tril = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
         if shared:
             if not _all_rows_equal(scale_tril):
                 raise ValueError(
@@ -194,56 +289,83 @@ class TCELoss(LossModule):
             scale_tril = scale_tril[0]
         return loc, scale_tril
 
+    @torch.no_grad()
+    def _old_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
+        scale = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
+        loc, scale = self._old_policy(tensordict, _all_rows_equal(scale))
+        return self.segment_log_prob(tensordict, loc, scale)
+
     def old_segment_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """Segment log-likelihoods under the stored old policy (cached in the tensordict)."""
+        """Segment log-likelihoods ``[N, K]`` under the stored old policy, cached in ``tensordict``.
+
+        The value is written inside the segment container (``("segments", "old_log_prob")``),
+        so it disappears when the segments are drawn anew. Calling this once per iteration saves
+        recomputing it in every epoch.
+        """
         key = self.tensor_keys.old_segment_log_prob
         cached = tensordict.get(key, None)
-        if cached is not None:
-            return cached
-        with torch.no_grad():
-            scale = tensordict.get(self.tensor_keys.scale_tril)
-            shared = _all_rows_equal(scale)
-            loc, scale = self._old_policy(tensordict, shared)
-            value = self.segment_log_prob(tensordict, loc, scale)
-        tensordict.set(key, value)
-        return value
+        if cached is None:
+            cached = self._old_log_prob(tensordict)
+            tensordict.set(key, cached)
+        return cached
+
+    def _distribution_params(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        actor = self.actor_network
+        inputs = tensordict.select(*actor.in_keys, strict=False)
+        for key in actor.in_keys:
+            require(inputs, key, "the episodic env (the actor's in_keys)")
+        get_params = getattr(actor, "get_dist_params", None)
+        out = get_params(inputs) if callable(get_params) else actor(inputs)
+        keys = self.tensor_keys
+        return require(out, keys.loc, "the actor network"), require(out, keys.scale_tril, "the actor network")
 
     def actor_loss(self, tensordict: TensorDictBase, step: int | None = None) -> TensorDict:
-        """Objective, trust-region and entropy losses with diagnostics."""
+        """Objective, trust-region and entropy losses with diagnostics.
+
+        ``step`` (default :attr:`iteration`) is passed to the projection's entropy schedule.
+        """
         keys = self.tensor_keys
-        out = self.actor_network(tensordict.select(keys.observation).copy())
-        loc, scale_tril = out.get("loc"), out.get("scale_tril")
+        loc, scale_tril = self._distribution_params(tensordict)
         shared_scale = _shared_rows(scale_tril, loc.ndim - 1)
         if shared_scale is not None:
             scale_tril = shared_scale
         old_loc, old_scale = self._old_policy(tensordict, shared_scale is not None)
-        old_logp = self.old_segment_log_prob(tensordict)
+        old_logp = tensordict.get(keys.old_segment_log_prob, None)
+        if old_logp is None:
+            old_logp = self._old_log_prob(tensordict)
+        step = int(self.iteration) if step is None else step
         proj = self.projection(loc, scale_tril, old_loc, old_scale, step=step)
         logp = self.segment_log_prob(tensordict, proj.loc, proj.scale_tril)
-        advantage = tensordict.get(keys.segment_advantage)
-        if advantage.shape != logp.shape:
+        advantage = require(tensordict, keys.segment_advantage, "the value estimator")
+        valid = require(tensordict, keys.segment_valid, "the value estimator").to(torch.bool)
+        if advantage.shape != logp.shape or valid.shape != logp.shape:
             raise ValueError(
-                f"{keys.segment_advantage} has shape {tuple(advantage.shape)} but the segments give "
-                f"{tuple(logp.shape)}"
+                f"{keys.segment_advantage} {tuple(advantage.shape)} and {keys.segment_valid} "
+                f"{tuple(valid.shape)} must match the segments {tuple(logp.shape)}"
             )
         log_ratio = logp - old_logp
         ratio = torch.exp(log_ratio)
-        loss_objective = -(ratio * advantage).mean()
+        count = valid.sum().clamp_min(1)
+        gain = torch.where(valid, ratio * advantage, torch.zeros_like(ratio))
+        loss_objective = -gain.sum() / count
         loss_trust_region = self.projection.trust_region_loss(loc, scale_tril, proj.loc, proj.scale_tril)
         entropy = gaussian_entropy(proj.scale_tril)
-        result = TensorDict(
-            {
-                "loss_objective": loss_objective,
-                "loss_trust_region": loss_trust_region,
-                "loss_entropy": -self.entropy_coef * entropy.mean(),
-                "entropy": entropy.detach().mean(),
-                "ratio_mean": ratio.detach().mean(),
-                "ratio_max": ratio.detach().max(),
-                "ratio_min": ratio.detach().min(),
-                "log_ratio_abs": log_ratio.detach().abs().mean(),
-            },
-            batch_size=[],
-        )
+        with torch.no_grad():
+            valid_ratio = ratio[valid]
+            result = TensorDict(
+                {
+                    "loss_objective": loss_objective,
+                    "loss_trust_region": loss_trust_region,
+                    "loss_entropy": -self.entropy_coef * entropy.mean(),
+                    "entropy": entropy.detach().mean(),
+                    "ratio_mean": valid_ratio.mean(),
+                    "ratio_max": valid_ratio.max(),
+                    "ratio_min": valid_ratio.min(),
+                    "log_ratio_abs": log_ratio[valid].abs().mean(),
+                    "segments_valid": valid.to(ratio.dtype).mean(),
+                },
+                batch_size=[],
+            )
         for name, value in proj.diagnostics.items():
             result.set(name, value)
         return result
@@ -251,14 +373,21 @@ class TCELoss(LossModule):
     def critic_loss(self, tensordict: TensorDictBase) -> TensorDict:
         """Masked MSE of the step values against the value targets."""
         keys = self.tensor_keys
-        targets = tensordict.get(keys.value_target)
-        valid = tensordict.get(keys.valid).to(targets.dtype)
+        targets = require(tensordict, keys.value_target, "the value estimator")
+        valid = require(tensordict, keys.valid, "the episodic env").to(targets.dtype)
         values = self.value_estimator.step_values(tensordict)[..., :-1, :]
         err = (values - targets).squeeze(-1) ** 2
         loss = (err * valid).sum() / valid.sum().clamp_min(1.0)
         return TensorDict({"loss_critic": self.critic_coef * loss}, batch_size=[])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self.tensor_keys
+        tensordict = tensordict.clone(False)
+        require(tensordict, keys.segment_index, "SegmentSampler")
+        needed = (keys.segment_advantage, keys.segment_valid, keys.value_target)
+        if any(tensordict.get(key, None) is None for key in needed):
+            with torch.no_grad():
+                self.value_estimator(tensordict)
         out = self.actor_loss(tensordict)
         out.update(self.critic_loss(tensordict))
         return out
