@@ -221,3 +221,22 @@ def test_step_mode_truncates_at_the_horizon():
     assert done[49] and not done[:49].any()  # 50-step episodes
     assert td["next", "truncated"].squeeze(-1)[49]
     np.testing.assert_array_equal(td["observation"][50, :4].numpy(), np.zeros(4))  # reset
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_collected_batches_carry_one_copy_of_the_per_step_data(workers):
+    from torchrl_tce.envs import PER_STEP_KEYS, drop_reset_copies
+
+    env_fn = functools.partial(make_env, "toy/point_mass", seed=0)
+    kwargs = dict(policy=ramp_policy(50, 0.02, 0.3), frames_per_batch=4, total_frames=4,
+                  postproc=drop_reset_copies(), auto_register_policy_transforms=False)
+    if workers == 0:
+        collector = Collector(env_fn, **kwargs)
+    else:
+        schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
+        collector = MultiSyncCollector([env_fn] * workers, weight_sync_schemes=schemes, **kwargs)
+    batch = next(iter(collector)).reshape(-1)
+    collector.shutdown()
+    for key in PER_STEP_KEYS:
+        assert key not in batch.keys() and key in batch["next"].keys()
+    check_episode_batch(batch, 50)

@@ -21,7 +21,7 @@ from torchrl_tce.envs.make import (
 )
 from torchrl_tce.envs.metaworld_tasks import METAWORLD_TASK_NAMES, MetaWorldTask
 from torchrl_tce.envs.protocol import DEFAULT_FAILURE_PENALTY, TrackableTask, check_trackable
-from torchrl_tce.envs.torchrl_env import EpisodicEnv
+from torchrl_tce.envs.torchrl_env import PER_STEP_KEYS, EpisodicEnv, drop_reset_copies
 from torchrl_tce.envs.toy import PointMassTask
 
 try:  # registers the box pushing gymnasium ids; the package may not exist yet
@@ -33,6 +33,7 @@ except ImportError as _err:  # pragma: no cover
 __all__ = [
     "DEFAULT_FAILURE_PENALTY",
     "METAWORLD_TASK_NAMES",
+    "PER_STEP_KEYS",
     "STEP_INFO_FLAGS",
     "STEP_INFO_KEYS",
     "EpisodicEnv",
@@ -42,6 +43,7 @@ __all__ = [
     "TrackableTask",
     "TrajectoryTrackingEnv",
     "check_trackable",
+    "drop_reset_copies",
     "list_tasks",
     "make_env",
     "make_step_env",

@@ -4,7 +4,7 @@
 and runs the task's low-level controller over the full desired trajectory inside the
 calling process, so one ``step()`` returns the complete episode as one transition.
 
-Time convention (DESIGN.md section 4): with the boundary condition at ``t0 = init_time``,
+Time convention (docs/design.md §4): with the boundary condition at ``t0 = init_time``,
 row ``k`` of the desired trajectory is the state wanted at ``t_k = t0 + (k + 1) * dt``,
 i.e. at the end of control step ``k``; the controller of step ``k`` tracks row ``k``.
 """

@@ -7,12 +7,32 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+from torchrl.envs.transforms import ExcludeTransform
 
 from torchrl_tce.envs.episodic import TrajectoryTrackingEnv
+
+PER_STEP_KEYS = ("step_obs", "step")
+"""Observation entries holding an episode's per-step data (meaningful in ``"next"`` only)."""
 
 
 def _flag_spec(*shape: int) -> Categorical:
     return Categorical(n=2, shape=shape, dtype=torch.bool)
+
+
+def drop_reset_copies() -> ExcludeTransform:
+    """A collector ``postproc`` removing the root-level (reset) zero copies of the per-step data.
+
+    Example:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_tce.envs import make_env
+        >>> collector = Collector(make_env("toy/point_mass", seed=0), None, frames_per_batch=2,
+        ...                       total_frames=2, postproc=drop_reset_copies())
+        >>> batch = next(iter(collector))
+        >>> "step_obs" in batch.keys(), ("next", "step_obs") in batch.keys(True)
+        (False, True)
+        >>> collector.shutdown()
+    """
+    return ExcludeTransform(*PER_STEP_KEYS)
 
 
 class EpisodicEnv(EnvBase):
@@ -20,7 +40,10 @@ class EpisodicEnv(EnvBase):
 
     Keys (``T`` = episode length, ``D`` = tracked DoF, ``O`` = task observation size,
     ``C`` = context size); every entry is written at reset and at step (reset writes zeros
-    for the per-episode entries):
+    for the per-episode entries). TorchRL gives every observation a slot at the root of a
+    transition too, so a collected batch holds zero copies of the per-step entries
+    (:data:`PER_STEP_KEYS`) next to the real ones under ``"next"``; pass
+    :func:`drop_reset_copies` as a collector's ``postproc`` to leave them out.
 
     - action: ``("action", "pos")``, ``("action", "vel")`` [T, D] float32, the desired
       trajectory; row ``k`` is the desired state at ``init_time + (k + 1) * dt``.
