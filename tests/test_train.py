@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
 
 from torchrl_tce import plot
 from torchrl_tce.train import main as train_main
-from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
+from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, make_tce
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic
 from torchrl_tce.trainers.plotting import read_history
 
@@ -98,10 +99,17 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     ("policy.lr=fast", "policy.lr"),
     ("log.logger=mlflow", "log.logger"),
     ("eval.final_episodes=-1", "eval.final_episodes"),
+    ("projection.entropy_schedule=cosine", "projection.entropy_schedule"),
+    ("projection.entropy_schedule=linear", "projection.entropy_target"),
+    ("device=tpu", "device"),
+    ("projection.cpu_thread_pool=true projection.name=frobenius", "projection.cpu_thread_pool"),
+    pytest.param("device=cuda", "device", marks=pytest.mark.skipif(
+        torch.cuda.is_available(), reason="a CUDA device is present")),
+    ("device=cuda:99", "device"),
 ])
 def test_config_errors_name_the_field(tmp_path, override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        config(tmp_path, override)
+        config(tmp_path, *override.split())
 
 
 def test_cli_reports_config_errors(tmp_path, capsys):
@@ -128,3 +136,88 @@ def test_tce_learns_point_mass(tmp_path):
     # stays near the start); the trained one must be far better on both sets of goals.
     for b, a in zip(before, after):
         assert a > b + 5.0, (before, after)
+
+
+def _comparable(history):
+    return [{k: v for k, v in row.items() if not k.endswith("_s")} for row in history]
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_same_seed_same_run(tmp_path, workers):
+    """Two runs of one config and seed: the same histories and weights, bit for bit (also with
+    worker processes: every worker's env and torch generator are seeded); another seed differs."""
+    common = ("train.total_env_steps=4800", f"env.num_workers={workers}", "policy.epochs=3",
+              "critic.epochs=3", "eval.every_iters=3", "eval.episodes=2", "eval.final_episodes=0",
+              "log.logger=none")
+    runs = []
+    for index, seed in enumerate((0, 0, 1)):
+        trainer = TCETrainer(config(tmp_path / str(index), *common, f"seed={seed}"))
+        runs.append((_comparable(trainer.train()), trainer.policy_net.state_dict()))
+    (first, weights), (second, weights_again), (other, _) = runs
+    assert first == second
+    for key, value in weights.items():
+        assert torch.equal(value, weights_again[key]), key
+    assert first[0]["train_return"] != other[0]["train_return"]
+
+
+def test_minibatches_come_from_a_replay_buffer_without_replacement(tmp_path, monkeypatch):
+    cfg = config(tmp_path, "train.total_env_steps=400", "train.episodes_per_iter=8",
+                 "policy.epochs=2", "critic.epochs=1", "policy.minibatches=3", "critic.minibatches=2",
+                 "eval.every_iters=0", "eval.final_episodes=0", "log.logger=none")
+    trainer = TCETrainer(cfg)
+    seen = {"actor": [], "critic": []}
+    actor_loss, critic_loss = trainer.loss.actor_loss, trainer.loss.critic_loss
+
+    def record(kind, fn):
+        def wrapped(td, *args, **kwargs):
+            seen[kind].append(td["index"].tolist())
+            return fn(td, *args, **kwargs)
+        return wrapped
+
+    monkeypatch.setattr(trainer.loss, "actor_loss", record("actor", actor_loss))
+    monkeypatch.setattr(trainer.loss, "critic_loss", record("critic", critic_loss))
+    trainer.train()
+    # ceil(8 / 3) = 3 episodes per minibatch: 3 + 3 + 2 per epoch, each episode once
+    assert [len(m) for m in seen["actor"]] == [3, 3, 2, 3, 3, 2]
+    for epoch in (seen["actor"][:3], seen["actor"][3:], seen["critic"]):
+        assert sorted(i for m in epoch for i in m) == list(range(8))
+    assert seen["actor"][:3] != seen["actor"][3:]  # reshuffled per epoch
+
+
+def test_entropy_schedule_reaches_the_projection_through_the_iteration(tmp_path, monkeypatch):
+    cfg = config(tmp_path, "train.total_env_steps=4800", "policy.epochs=1", "critic.epochs=1",
+                 "projection.entropy_schedule=linear", "projection.entropy_target=-30.0",
+                 "eval.every_iters=0", "eval.final_episodes=0", "log.logger=none")
+    trainer = TCETrainer(cfg)
+    schedule = trainer.loss.projection.entropy_schedule
+    # starts at the initial policy's entropy (init_std 0.2 in 8 dimensions), ends at the target
+    assert schedule(0) == pytest.approx(8 * (0.5 * (1 + math.log(2 * math.pi)) + math.log(0.2)))
+    assert schedule(trainer.num_iters) == pytest.approx(-30.0)
+    bounds = []
+    actor_loss = trainer.loss.actor_loss
+
+    def record(td, *args, **kwargs):
+        out = actor_loss(td, *args, **kwargs)
+        bounds.append(float(out["entropy_bound"]))
+        return out
+
+    monkeypatch.setattr(trainer.loss, "actor_loss", record)
+    trainer.train()
+    assert bounds == pytest.approx([schedule(i) for i in range(trainer.num_iters)])
+
+
+def test_builder_gives_the_trainers_components(tmp_path):
+    cfg = config(tmp_path, "log.logger=none")
+    torch.manual_seed(cfg.seed)
+    tce = make_tce(cfg)
+    trainer = TCETrainer(cfg)
+    assert type(tce.loss.projection) is type(trainer.loss.projection)
+    assert tce.loss.projection.eps_mean == trainer.loss.projection.eps_mean
+    assert tce.sampler.num_boundaries == trainer.sampler.num_boundaries == cfg.segments.num_boundaries
+    assert tce.critic.in_keys == trainer.critic.in_keys == [("next", "step_obs")]
+    assert tce.estimator.lmbda == trainer.loss.value_estimator.lmbda == cfg.advantage.lmbda
+    for key, value in tce.policy_net.state_dict().items():
+        assert value.shape == trainer.policy_net.state_dict()[key].shape
+    # the trainer's CPU collection policy is a copy, synchronised with the learner
+    assert trainer.collect_policy is not trainer.policy
+    assert next(trainer.collect_policy.parameters()).device.type == "cpu"

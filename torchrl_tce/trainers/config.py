@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
@@ -60,6 +61,15 @@ class ProjectionConfig:
     eps_mean: float = 0.05
     eps_cov: float = 5e-4
     trust_region_coef: float = 1.0
+    # entropy control of the projected policy (docs/design.md): a lower bound on its entropy
+    # (nats, whole Gaussian) scheduled over the iterations; "none" switches it off
+    entropy_schedule: str = "none"
+    entropy_target: float | None = None
+    # start of the linear / exponential schedule; null: the initial policy's entropy
+    entropy_initial: float | None = None
+    # KL only: per-row eigenvalues on a CPU thread pool (helps contextual covariances only;
+    # benchmarks/bench_projection.py)
+    cpu_thread_pool: bool = False
 
 
 @dataclass
@@ -122,7 +132,10 @@ class RunConfig:
     log: LogConfig = field(default_factory=LogConfig)
 
 
-ACTIVATIONS = ("tanh", "relu", "elu", "silu")
+ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
+    "tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU, "silu": torch.nn.SiLU,
+}
+ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 
 
@@ -154,11 +167,17 @@ def validate(cfg: RunConfig) -> RunConfig:
         _require(net.minibatches >= 1, f"{name}.minibatches", "must be >= 1")
         _require(len(net.hidden) > 0 and all(h > 0 for h in net.hidden), f"{name}.hidden",
                  "must be a non-empty list of positive sizes")
-        _require(net.activation in ACTIVATIONS, f"{name}.activation", f"must be one of {ACTIVATIONS}")
+        _require(net.activation in ACTIVATIONS, f"{name}.activation", f"must be one of {sorted(ACTIVATIONS)}")
     _require(cfg.policy.init_std > cfg.policy.min_std >= 0, "policy.init_std",
              "must be > policy.min_std >= 0")
     _require(cfg.projection.eps_mean > 0, "projection.eps_mean", "must be > 0")
     _require(cfg.projection.eps_cov > 0, "projection.eps_cov", "must be > 0")
+    _require(cfg.projection.entropy_schedule in ENTROPY_SCHEDULES, "projection.entropy_schedule",
+             f"must be one of {ENTROPY_SCHEDULES}")
+    _require(cfg.projection.entropy_schedule == "none" or cfg.projection.entropy_target is not None,
+             "projection.entropy_target", "must be set when projection.entropy_schedule is used")
+    _require(not cfg.projection.cpu_thread_pool or cfg.projection.name == "kl",
+             "projection.cpu_thread_pool", "applies to projection.name=kl only")
     _require(cfg.segments.num_boundaries >= 2, "segments.num_boundaries", "must be >= 2")
     _require(0 < cfg.advantage.gamma <= 1, "advantage.gamma", "must be in (0, 1]")
     _require(0 <= cfg.advantage.lmbda <= 1, "advantage.lmbda", "must be in [0, 1]")
@@ -167,7 +186,26 @@ def validate(cfg: RunConfig) -> RunConfig:
     _require(cfg.eval.final_episodes >= 0, "eval.final_episodes", "must be >= 0 (0 = skip)")
     _require(cfg.log.logger in LOGGERS, "log.logger", f"must be one of {LOGGERS}")
     _require(cfg.log.checkpoint_every_iters >= 1, "log.checkpoint_every_iters", "must be >= 1")
+    _check_device(cfg.device)
     return cfg
+
+
+def _check_device(name: str) -> None:
+    """The learner's device must exist on this machine (the collectors always run on CPU)."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as err:
+        raise ConfigError(f"config field 'device': {name!r} is not a torch device ({err})") from None
+    if device.type == "cpu":
+        return
+    backend = getattr(torch, device.type, None)
+    available = backend is not None and hasattr(backend, "is_available") and backend.is_available()
+    if device.type == "mps":
+        available = torch.backends.mps.is_available()
+    _require(available, "device", f"{name!r} is not available on this machine")
+    if device.index is not None and hasattr(backend, "device_count"):
+        _require(device.index < backend.device_count(), "device",
+                 f"{name!r}: only {backend.device_count()} {device.type} device(s) here")
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:

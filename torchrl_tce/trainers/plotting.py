@@ -26,13 +26,12 @@ def read_history(path: str | Path) -> list[dict]:
 def plot_runs(runs: Mapping[str, list[dict]], path: str | Path, title: str = "") -> Path:
     """Success rate and return over env steps for each run (training batch: thin line,
     deterministic evaluation: markers), one colour per run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # a Figure of its own, not pyplot: the caller's backend (e.g. a notebook's) is left alone
+    from matplotlib.figure import Figure
 
     path = Path(path)
-    fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 4))
+    fig = Figure(figsize=(11, 4))
+    ax_s, ax_r = fig.subplots(1, 2)
     for index, (label, history) in enumerate(runs.items()):
         colour = f"C{index}"
         prefix = f"{label}: " if label else ""
@@ -62,7 +61,6 @@ def plot_runs(runs: Mapping[str, list[dict]], path: str | Path, title: str = "")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
-    plt.close(fig)
     return path
 
 

@@ -2,135 +2,80 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import functools
 import io
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from torchrl_tce.envs import make_env
-from torchrl_tce.modules import ProDMP
-from torchrl_tce.modules.normalization import RunningNorm
-from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
-from torchrl_tce.objectives import TCELoss
-from torchrl_tce.projections import make_projection
+from torchrl_tce.envs import drop_reset_copies, make_env
+from torchrl_tce.trainers.builder import make_tce, num_iterations
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic, write_text_atomic
 from torchrl_tce.trainers.config import RunConfig, to_dict
 from torchrl_tce.trainers.plotting import plot_learning_curve
-from torchrl_tce.transforms import SegmentSampler
 
-_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 HISTORY_FIELDS = [
     "iteration", "env_steps", "train_success", "train_return", "eval_success", "eval_return",
     "collect_s", "update_s", "loss_critic", "loss_objective", "loss_trust_region", "entropy",
     "ratio_mean", "kl_mean_before", "kl_cov_before", "frac_mean_projected", "frac_cov_projected",
-    "policy_lr",
+    "segments_valid", "policy_lr",
 ]
 
 
-@dataclass
-class TaskInfo:
-    """What the trainer needs to know about a task (read from one local env)."""
-
-    dt: float
-    num_steps: int
-    num_dof: int
-    context_dim: int
-    state_dim: int
-
-
-def task_info(env) -> TaskInfo:
-    task = env.task
-    return TaskInfo(
-        dt=float(task.dt),
-        num_steps=int(task.max_episode_steps),
-        num_dof=int(task.num_dof),
-        context_dim=int(env.observation_spec["observation"].shape[-1]),
-        state_dim=int(env.observation_spec["step_obs"].shape[-1]),
-    )
-
-
 class TCETrainer:
-    """Builds every component of a TCE run from a :class:`RunConfig` and trains it.
+    """Builds every component of a TCE run from a :class:`RunConfig` (:func:`make_tce`) and trains it.
+
+    Collection runs on CPU (``env.num_workers`` worker processes, or in-process for 0) with a
+    CPU copy of the policy; the updates run on ``cfg.device``, with minibatches drawn from a
+    TorchRL replay buffer without replacement, and the copy is synchronised after every update.
 
     Outputs under ``cfg.log.out_dir``: ``checkpoint.pt`` (atomic, every
     ``checkpoint_every_iters`` iterations and at the end), ``history.csv``, ``config.yaml``,
     ``learning_curve.png`` and the TorchRL logger's files under ``logs/``. With
     ``cfg.resume`` an existing checkpoint in ``out_dir`` is continued.
+
+    Reproducibility: two runs of the same config and seed are identical, bit for bit, on the
+    same machine and software, in-process and with worker processes (every worker's env and
+    torch generator are seeded; docs/design.md §7).
     """
 
     def __init__(self, cfg: RunConfig) -> None:
         self.cfg = cfg
         self.out_dir = Path(cfg.log.out_dir)
+        self.device = torch.device(cfg.device)
         torch.manual_seed(cfg.seed)
-        self.env_fn = functools.partial(make_env, cfg.env.name, **dict(cfg.env.task_kwargs))
-        self.eval_env = self.env_fn()
-        self.eval_env.set_seed(cfg.seed + 100_000)
-        self.info = task_info(self.eval_env)
-        info = self.info
-        mp = cfg.mp
-        self.prodmp = ProDMP(
-            num_dof=info.num_dof, num_basis=mp.num_basis, tau=mp.tau, delay=mp.delay,
-            alpha_phase=mp.alpha_phase, alpha=mp.alpha,
-            basis_bandwidth_factor=mp.basis_bandwidth_factor, num_basis_outside=mp.num_basis_outside,
-            weights_scale=mp.weights_scale, goal_scale=mp.goal_scale,
-            auto_scale_basis=mp.auto_scale_basis, relative_goal=mp.relative_goal,
-            disable_goal=mp.disable_goal, dt=info.dt,
-        )
-        if self.prodmp.max_time < info.num_steps * info.dt:
-            raise ValueError(
-                f"mp: the ProDMP covers {self.prodmp.max_time:.3g} s but an episode lasts "
-                f"{info.num_steps * info.dt:.3g} s; increase mp.tau"
-            )
-        pc = cfg.policy
-        self.policy_net = GaussianMPPolicyNet(
-            info.context_dim, self.prodmp.num_params, hidden=pc.hidden,
-            activation=_ACTIVATIONS[pc.activation], contextual_cov=pc.contextual_cov,
-            init_std=pc.init_std, min_std=pc.min_std,
-        )
-        self.actor, self.policy = make_mp_actor(self.policy_net, self.prodmp, info.num_steps)
-        cc = cfg.critic
-        self.obs_norm = RunningNorm(info.state_dim)
-        critic_net = nn.Sequential(
-            self.obs_norm,
-            MLP(in_features=info.state_dim, out_features=1, num_cells=list(cc.hidden),
-                activation_class=_ACTIVATIONS[cc.activation]),
-        )
-        self.critic = TensorDictModule(critic_net, in_keys=["step_obs"], out_keys=["state_value"])
-        pj = cfg.projection
-        projection = make_projection(pj.name, eps_mean=pj.eps_mean, eps_cov=pj.eps_cov,
-                                     trust_region_coef=pj.trust_region_coef)
-        self.loss = TCELoss(
-            self.actor.module[0],  # the TensorDictModule writing loc / scale_tril
-            self.critic, self.prodmp, projection,
-            entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg,
-        )
-        self.loss.make_value_estimator(gamma=cfg.advantage.gamma, lmbda=cfg.advantage.lmbda,
-                                       mode=cfg.advantage.mode, normalize=cfg.advantage.normalize)
-        self.sampler = SegmentSampler(info.num_steps, info.dt, cfg.segments.num_boundaries,
-                                      mode=cfg.segments.mode, seed=cfg.seed)
-        self.steps_per_iter = cfg.train.episodes_per_iter * info.num_steps
-        self.num_iters = math.ceil(cfg.train.total_env_steps / self.steps_per_iter)
+        self.eval_env = self._env_fn(cfg.seed + 100_000)()
+        self.tce = make_tce(cfg, env=self.eval_env, device=self.device)
+        tce = self.tce
+        self.info, self.prodmp, self.policy_net = tce.info, tce.prodmp, tce.policy_net
+        self.critic, self.obs_norm, self.loss, self.sampler = tce.critic, tce.obs_norm, tce.loss, tce.sampler
+        # the collectors' (and the evaluation's) policy: a CPU copy synchronised after updates
+        self.collect_policy = copy.deepcopy(tce.policy).cpu()
+        self.steps_per_iter = cfg.train.episodes_per_iter * self.info.num_steps
+        self.num_iters = num_iterations(cfg, self.info)
         final = cfg.train.lr_final_factor
         decay = lambda i: 1.0 - (1.0 - final) * min(i, self.num_iters) / self.num_iters  # noqa: E731
-        self.policy_opt = torch.optim.Adam(self.policy_net.parameters(), lr=pc.lr)
-        self.critic_opt = torch.optim.Adam(critic_net.parameters(), lr=cc.lr)
+        self.policy_opt = torch.optim.Adam(self.policy_net.parameters(), lr=cfg.policy.lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic.lr)
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(self.policy_opt, decay)
         self.critic_sched = torch.optim.lr_scheduler.LambdaLR(self.critic_opt, decay)
+        episodes = cfg.train.episodes_per_iter
+        self.critic_buffer = self._minibatch_buffer(episodes, cfg.critic.minibatches)
+        self.policy_buffer = self._minibatch_buffer(episodes, cfg.policy.minibatches)
         self.iteration = 0
         self.env_steps = 0
         self.history: list[dict[str, Any]] = []
@@ -138,6 +83,23 @@ class TCETrainer:
         self._logger_state = None
         if cfg.resume and (self.out_dir / "checkpoint.pt").is_file():
             self._restore(load_checkpoint(self.out_dir / "checkpoint.pt"))
+
+    @property
+    def policy(self):
+        """The learner's policy (actor + ProDMP) on ``cfg.device``."""
+        return self.tce.policy
+
+    def _env_fn(self, seed: int):
+        """A picklable env factory whose env draws its first episode from ``seed``."""
+        return functools.partial(make_env, self.cfg.env.name, seed=seed, **dict(self.cfg.env.task_kwargs))
+
+    def _minibatch_buffer(self, episodes: int, minibatches: int) -> TensorDictReplayBuffer:
+        # as TorchRL's PPO: one pass without replacement over the batch per epoch
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(episodes, device=self.device),
+            sampler=SamplerWithoutReplacement(),
+            batch_size=math.ceil(episodes / minibatches),
+        )
 
     # ------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -151,7 +113,7 @@ class TCETrainer:
             "critic_opt": self.critic_opt.state_dict(),
             "policy_sched": self.policy_sched.state_dict(),
             "critic_sched": self.critic_sched.state_dict(),
-            "sampler_rng": self.sampler.generator.get_state(),
+            "sampler_rng": self.sampler.generator.get_state() if self.sampler.generator else None,
             "torch_rng": torch.get_rng_state(),
             "logger": self.logger.state_dict() if hasattr(self.logger, "state_dict") else None,
             "config": to_dict(self.cfg),
@@ -167,7 +129,9 @@ class TCETrainer:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.policy_sched.load_state_dict(state["policy_sched"])
         self.critic_sched.load_state_dict(state["critic_sched"])
-        self.sampler.generator.set_state(state["sampler_rng"])
+        self._sync_collect_policy()
+        if self.sampler.generator is not None:
+            self.sampler.generator.set_state(state["sampler_rng"])
         torch.set_rng_state(state["torch_rng"])
         self._logger_state = state.get("logger")
 
@@ -187,62 +151,54 @@ class TCETrainer:
     # ------------------------------------------------------------ pieces
     def _make_collector(self):
         cfg = self.cfg
-        # fresh, reproducible episodes after a resume
+        # fresh, reproducible episodes after a resume: every worker's env draws its own stream
         seed = cfg.seed + 1000 * self.iteration
-        kwargs = dict(policy=self.policy, frames_per_batch=cfg.train.episodes_per_iter,
+        kwargs = dict(policy=self.collect_policy, frames_per_batch=cfg.train.episodes_per_iter,
                       total_frames=-1, exploration_type=ExplorationType.RANDOM,
-                      auto_register_policy_transforms=False)
+                      auto_register_policy_transforms=False, postproc=drop_reset_copies())
         if cfg.env.num_workers == 0:
-            collector = Collector(self.env_fn, **kwargs)
+            collector = Collector(self._env_fn(seed), **kwargs)
         else:
             # workers keep their own copy of the weights until update_policy_weights_()
             schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
-            collector = MultiSyncCollector([self.env_fn] * cfg.env.num_workers,
-                                           weight_sync_schemes=schemes, **kwargs)
-        collector.set_seed(seed)
+            env_fns = [self._env_fn(seed + 100 * worker) for worker in range(cfg.env.num_workers)]
+            collector = MultiSyncCollector(env_fns, weight_sync_schemes=schemes, **kwargs)
+        collector.set_seed(seed)  # also seeds torch in every worker (the policy's samples)
         return collector
 
-    def _prepare(self, batch: TensorDictBase) -> TensorDictBase:
-        """Critic statistics, value targets, segments, advantages and old log-probs."""
-        valid = batch.get(("next", "step", "valid"))
-        state_valid = torch.cat([torch.ones_like(valid[..., :1]), valid], dim=-1)
-        self.obs_norm.update(batch.get(("next", "step_obs")), state_valid)
-        self.sampler(batch)
-        with torch.no_grad():
-            self.loss.value_estimator(batch)
-            self.loss.old_segment_log_prob(batch)
-        return batch
-
-    @staticmethod
-    def _minibatches(batch: TensorDictBase, count: int):
-        if count == 1:
-            yield batch
-            return
-        order = torch.randperm(batch.shape[0])
-        for chunk in order.chunk(count):
-            yield batch[chunk]
+    def _sync_collect_policy(self, collector=None) -> None:
+        """Copies the learner's weights into the CPU policy (and the collector's workers)."""
+        self.collect_policy.load_state_dict(self.tce.policy.state_dict())
+        if collector is not None:
+            collector.update_policy_weights_()
 
     def _clip(self, params) -> None:
         if self.cfg.train.max_grad_norm is not None:
             nn.utils.clip_grad_norm_(params, self.cfg.train.max_grad_norm)
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Critic epochs, then policy epochs, on a prepared batch (:meth:`TCEComponents.prepare`)."""
         cfg = self.cfg
+        self.loss.iteration.fill_(self.iteration)
         stats: dict[str, float] = {}
+        self.critic_buffer.empty()
+        self.critic_buffer.extend(batch.select(*self._critic_keys()))
         critic_params = list(self.critic.parameters())
         for _ in range(cfg.critic.epochs):
-            for mb in self._minibatches(batch, cfg.critic.minibatches):
+            for mb in self.critic_buffer:
                 loss = self.loss.critic_loss(mb)["loss_critic"]
                 self.critic_opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip(critic_params)
                 self.critic_opt.step()
                 stats["loss_critic"] = float(loss.detach())
+        self.policy_buffer.empty()
+        self.policy_buffer.extend(batch.select(*self._actor_keys()))
         policy_params = list(self.policy_net.parameters())
         out = None
         for _ in range(cfg.policy.epochs):
-            for mb in self._minibatches(batch, cfg.policy.minibatches):
-                out = self.loss.actor_loss(mb, step=self.iteration)
+            for mb in self.policy_buffer:
+                out = self.loss.actor_loss(mb)
                 total = out["loss_objective"] + out["loss_trust_region"] + out["loss_entropy"]
                 if not torch.isfinite(total):
                     raise FloatingPointError(
@@ -255,12 +211,24 @@ class TCETrainer:
         if out is not None:
             for key in ("loss_objective", "loss_trust_region", "entropy", "ratio_mean",
                         "kl_mean_before", "kl_cov_before", "frac_mean_projected",
-                        "frac_cov_projected"):
+                        "frac_cov_projected", "segments_valid"):
                 if key in out.keys():
                     stats[key] = float(out[key].detach())
         self.policy_sched.step()
         self.critic_sched.step()
         return stats
+
+    def _actor_keys(self) -> list:
+        """What the policy epochs read (the per-step data stay out of their buffer)."""
+        keys = self.loss.tensor_keys
+        return [*self.loss.actor_network.in_keys, keys.loc, keys.scale_tril, keys.action,
+                keys.init_time, keys.init_pos, keys.init_vel, keys.segment_index,
+                keys.segment_advantage, keys.segment_valid, keys.old_segment_log_prob]
+
+    def _critic_keys(self) -> list:
+        """What the critic epochs read."""
+        keys = self.loss.tensor_keys
+        return [*self.critic.in_keys, keys.value_target, keys.valid]
 
     @torch.no_grad()
     def evaluate(self, episodes: int | None = None, seed: int | None = None) -> tuple[float, float]:
@@ -274,7 +242,7 @@ class TCETrainer:
         successes, returns = [], []
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             for _ in range(episodes):
-                td = self.eval_env.rollout(1, self.policy)
+                td = self.eval_env.rollout(1, self.collect_policy)
                 successes.append(float(td["next", "success"].float().mean()))
                 returns.append(float(td["next", "reward"].sum()))
         return sum(successes) / episodes, sum(returns) / episodes
@@ -307,7 +275,7 @@ class TCETrainer:
             if cfg.eval.final_episodes and not self._final_evaluation_done():
                 self.final_evaluation()
             return self.history
-        from tqdm.auto import tqdm
+        from tqdm import tqdm
 
         bar = tqdm(total=self.num_iters * self.steps_per_iter, initial=self.env_steps, unit="step",
                    disable=not cfg.log.progress_bar, dynamic_ncols=True)
@@ -318,9 +286,8 @@ class TCETrainer:
                 collect_s = time.perf_counter() - start
                 batch = batch.reshape(-1)
                 tick = time.perf_counter()
-                self._prepare(batch)
-                stats = self.update(batch)
-                collector.update_policy_weights_()
+                stats = self.update(self.tce.prepare(batch.to(self.device)))
+                self._sync_collect_policy(collector)
                 update_s = time.perf_counter() - tick
                 self.iteration += 1
                 self.env_steps += batch.shape[0] * self.info.num_steps

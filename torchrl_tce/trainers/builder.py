@@ -1,0 +1,177 @@
+"""Builds the TCE components of a run from its config: the trainer's pieces, for any loop."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.envs import EnvBase
+from torchrl.modules import MLP, ProbabilisticActor
+
+from torchrl_tce.envs import make_env
+from torchrl_tce.layout import require, state_mask
+from torchrl_tce.modules import ProDMP
+from torchrl_tce.modules.normalization import RunningNorm
+from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
+from torchrl_tce.objectives import TCELoss
+from torchrl_tce.projections import BaseProjection, EntropySchedule, make_projection
+from torchrl_tce.trainers.config import ACTIVATIONS, RunConfig
+from torchrl_tce.transforms import SegmentSampler
+from torchrl_tce.value import SegmentAdvantage
+
+__all__ = ["TCEComponents", "TaskInfo", "make_tce", "task_info"]
+
+STEP_OBS_KEY = ("next", "step_obs")
+STEP_VALUE_KEY = ("next", "step_value")
+
+
+@dataclass
+class TaskInfo:
+    """What the components need to know about a task (read from one episodic env)."""
+
+    dt: float
+    num_steps: int
+    num_dof: int
+    context_dim: int
+    state_dim: int
+
+
+def task_info(env: EnvBase) -> TaskInfo:
+    """The :class:`TaskInfo` of an episodic env (:func:`~torchrl_tce.envs.make_env`)."""
+    task = env.task
+    return TaskInfo(
+        dt=float(task.dt),
+        num_steps=int(task.max_episode_steps),
+        num_dof=int(task.num_dof),
+        context_dim=int(env.observation_spec["observation"].shape[-1]),
+        state_dim=int(env.observation_spec["step_obs"].shape[-1]),
+    )
+
+
+@dataclass
+class TCEComponents:
+    """The TCE pieces of a run, wired together (see :func:`make_tce`).
+
+    Attributes:
+        info: the task's time step, horizon and sizes.
+        prodmp: the movement primitive.
+        policy_net: context -> ``(loc, scale_tril)``.
+        actor: the ``ProbabilisticActor`` sampling the ProDMP parameters.
+        policy: actor followed by the ProDMP: what a collector runs.
+        critic: the step critic, reading ``("next", "step_obs")`` through :attr:`obs_norm`
+            and writing ``("next", "step_value")``.
+        obs_norm: running mean / std of the critic's input (updated by :meth:`prepare`).
+        loss: the :class:`~torchrl_tce.objectives.TCELoss` (with its value estimator).
+        sampler: the :class:`~torchrl_tce.transforms.SegmentSampler`.
+    """
+
+    info: TaskInfo
+    prodmp: ProDMP
+    policy_net: GaussianMPPolicyNet
+    actor: ProbabilisticActor
+    policy: TensorDictSequential
+    critic: TensorDictModule
+    obs_norm: RunningNorm
+    loss: TCELoss
+    sampler: SegmentSampler
+
+    @property
+    def estimator(self) -> SegmentAdvantage:
+        """The loss's :class:`~torchrl_tce.value.SegmentAdvantage`."""
+        return self.loss.value_estimator
+
+    def update_obs_norm(self, batch: TensorDictBase) -> None:
+        """Merges the batch's reached per-step states into the critic's input statistics."""
+        valid = require(batch, self.loss.tensor_keys.valid, "the episodic env")
+        self.obs_norm.update(require(batch, STEP_OBS_KEY, "the episodic env"), state_mask(valid))
+
+    @torch.no_grad()
+    def prepare(self, batch: TensorDictBase) -> TensorDictBase:
+        """What the trainer does to a collected batch before its updates, in place: critic input
+        statistics, one draw of segments, value targets and segment advantages, and the old
+        policy's segment log-likelihoods (cached for the epochs)."""
+        self.update_obs_norm(batch)
+        self.sampler(batch)
+        self.estimator(batch)
+        self.loss.old_segment_log_prob(batch)
+        return batch
+
+
+def _projection(cfg: RunConfig, num_params: int, num_iters: int) -> BaseProjection:
+    pj = cfg.projection
+    schedule = None
+    if pj.entropy_schedule != "none":
+        initial = pj.entropy_initial
+        if initial is None:  # the initial policy: std init_std in every direction
+            initial = num_params * (0.5 * (1.0 + math.log(2 * math.pi)) + math.log(cfg.policy.init_std))
+        schedule = EntropySchedule(pj.entropy_schedule, target=pj.entropy_target,
+                                   initial=None if pj.entropy_schedule == "constant" else initial,
+                                   total_steps=max(num_iters, 1))
+    extra = {"cpu_thread_pool": True} if pj.cpu_thread_pool else {}
+    return make_projection(pj.name, eps_mean=pj.eps_mean, eps_cov=pj.eps_cov,
+                           trust_region_coef=pj.trust_region_coef, entropy_schedule=schedule, **extra)
+
+
+def num_iterations(cfg: RunConfig, info: TaskInfo) -> int:
+    """Training iterations of the run: ``ceil(total_env_steps / (episodes_per_iter * T))``."""
+    return math.ceil(cfg.train.total_env_steps / (cfg.train.episodes_per_iter * info.num_steps))
+
+
+def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.device | None = None) -> TCEComponents:
+    """The TCE components of ``cfg``, exactly as :class:`~torchrl_tce.trainers.TCETrainer` uses them.
+
+    Args:
+        cfg: a run config (:func:`~torchrl_tce.trainers.load_config`).
+        env: an episodic env of the task, read for its sizes; built from ``cfg.env`` if omitted.
+        device: where the learner's modules live (default ``cfg.device``); collection policies
+            for CPU workers are copies (``copy.deepcopy(components.policy).cpu()``).
+
+    Example:
+        >>> from torchrl_tce.trainers import load_config, make_tce
+        >>> tce = make_tce(load_config("configs/tce_point_mass.yaml"))
+        >>> tce.info.num_steps, tce.prodmp.num_params, tce.sampler.num_segments
+        (50, 8, 9)
+    """
+    if env is None:
+        env = make_env(cfg.env.name, **dict(cfg.env.task_kwargs))
+    info = task_info(env)
+    mp = cfg.mp
+    prodmp = ProDMP(
+        num_dof=info.num_dof, num_basis=mp.num_basis, tau=mp.tau, delay=mp.delay,
+        alpha_phase=mp.alpha_phase, alpha=mp.alpha,
+        basis_bandwidth_factor=mp.basis_bandwidth_factor, num_basis_outside=mp.num_basis_outside,
+        weights_scale=mp.weights_scale, goal_scale=mp.goal_scale,
+        auto_scale_basis=mp.auto_scale_basis, relative_goal=mp.relative_goal,
+        disable_goal=mp.disable_goal, dt=info.dt,
+    )
+    if prodmp.max_time < info.num_steps * info.dt:
+        raise ValueError(
+            f"mp: the ProDMP covers {prodmp.max_time:.3g} s but an episode lasts "
+            f"{info.num_steps * info.dt:.3g} s; increase mp.tau"
+        )
+    pc, cc = cfg.policy, cfg.critic
+    policy_net = GaussianMPPolicyNet(
+        info.context_dim, prodmp.num_params, hidden=pc.hidden, activation=ACTIVATIONS[pc.activation],
+        contextual_cov=pc.contextual_cov, init_std=pc.init_std, min_std=pc.min_std,
+    )
+    actor, policy = make_mp_actor(policy_net, prodmp, info.num_steps)
+    obs_norm = RunningNorm(info.state_dim)
+    critic_net = nn.Sequential(
+        obs_norm,
+        MLP(in_features=info.state_dim, out_features=1, num_cells=list(cc.hidden),
+            activation_class=ACTIVATIONS[cc.activation]),
+    )
+    critic = TensorDictModule(critic_net, in_keys=[STEP_OBS_KEY], out_keys=[STEP_VALUE_KEY])
+    loss = TCELoss(actor, critic, prodmp, _projection(cfg, prodmp.num_params, num_iterations(cfg, info)),
+                   entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg)
+    ac = cfg.advantage
+    loss.make_value_estimator(gamma=ac.gamma, lmbda=ac.lmbda, mode=ac.mode, normalize=ac.normalize)
+    sampler = SegmentSampler(info.num_steps, cfg.segments.num_boundaries, mode=cfg.segments.mode,
+                             seed=cfg.seed)
+    loss.to(torch.device(device if device is not None else cfg.device))
+    return TCEComponents(info=info, prodmp=prodmp, policy_net=policy_net, actor=actor, policy=policy,
+                         critic=critic, obs_norm=obs_norm, loss=loss, sampler=sampler)
