@@ -5,7 +5,8 @@ scalar loss through the projected ``loc`` and ``scale_tril``) for a batch of 256
 covariances of dimension 63 (the box-pushing policy size), with all rows or about half of the
 rows violating the covariance bound, in float64 and float32, and for a shared
 (non-contextual) covariance; the first case is repeated with the eigenvalue thread pool of
-:mod:`torchrl_tce.projections._parallel` switched off. In the same run it times per-sample SciPy solves of the same
+:mod:`torchrl_tce.projections._parallel` switched on (``cpu_thread_pool=True``, off by
+default), the figure that justifies keeping that option. In the same run it times per-sample SciPy solves of the same
 problems (forward only):
 
 - ``scipy-matrix``: per row, Brent's method on ``KL(Sigma~(eta) || Sigma_o) = eps`` with
@@ -39,7 +40,6 @@ import scipy.linalg  # noqa: E402
 import scipy.optimize  # noqa: E402
 import torch  # noqa: E402
 
-import torchrl_tce.projections._parallel as projection_threads  # noqa: E402
 from torchrl_tce.projections import KLProjection, kl_cov, kl_mean  # noqa: E402
 
 BATCH, DIM = 256, 63
@@ -211,7 +211,7 @@ def main() -> None:
 
     cases = [
         ("contextual, all rows violated", base, eps_all, torch.float64, torch.float64, False),
-        ("  same, eigvalsh on 1 thread", base, eps_all, torch.float64, torch.float64, False),
+        ("  same, cpu_thread_pool=True", base, eps_all, torch.float64, torch.float64, False),
         ("contextual, ~half violated", base, eps_half, torch.float64, torch.float64, False),
         ("contextual, all rows violated", base, eps_all, torch.float32, torch.float64, False),
         ("contextual, all rows violated", base, eps_all, torch.float32, None, False),
@@ -226,10 +226,9 @@ def main() -> None:
     print("-" * len(header))
     baseline_cache: dict[tuple[str, float, bool], tuple[float, float, np.ndarray]] = {}
     for label, inputs, eps_cov, dtype, compute, shared in cases:
-        proj = KLProjection(EPS_MEAN, eps_cov, cov_compute_dtype=compute)
-        projection_threads.ENABLED = "1 thread" not in label
+        proj = KLProjection(EPS_MEAN, eps_cov, cov_compute_dtype=compute,
+                            cpu_thread_pool="cpu_thread_pool" in label)
         (fb_ms, fb_min), (f_ms, _), diag = torch_fwd_bwd(proj, inputs, dtype, args.repeats)
-        projection_threads.ENABLED = True
         key = (inputs is base, eps_cov, shared)
         if key not in baseline_cache:
             mat_ms, _, mat_scale = run_baseline(scipy_matrix_row, inputs, EPS_MEAN, eps_cov, shared)

@@ -412,18 +412,15 @@ def test_mixed_cholesky_and_qr_rows(monkeypatch):
     torch.testing.assert_close(mixed.scale_tril, fast.scale_tril, rtol=1e-10, atol=1e-12)
 
 
-def test_thread_parallel_lapack_calls_match_serial(monkeypatch):
-    import torchrl_tce.projections._parallel as parallel_module
+def test_thread_parallel_lapack_calls_match_serial():
     from torchrl_tce.projections._parallel import MIN_ROWS, batch_parallel
 
-    monkeypatch.setattr(parallel_module, "ENABLED", True)
-
     loc, L, old_loc, old_L = random_problem((2 * MIN_ROWS + 3,), 6, size=0.4, seed=110)
-    proj = KLProjection(0.05, 0.01)
     previous = torch.get_num_threads()
     results = []
     try:
-        for threads in (1, 3):
+        for threads, pool in ((1, False), (3, True), (3, False)):
+            proj = KLProjection(0.05, 0.01, cpu_thread_pool=pool)
             torch.set_num_threads(threads)
             L_in = L.clone().requires_grad_(True)
             old_in = old_L.clone().requires_grad_(True)
@@ -435,14 +432,14 @@ def test_thread_parallel_lapack_calls_match_serial(monkeypatch):
         torch.testing.assert_close(batch_parallel(torch.linalg.eigvalsh, gram), torch.linalg.eigvalsh(gram))
     finally:
         torch.set_num_threads(previous)
-    for serial, parallel in zip(*results):
+    for serial, parallel, unpooled in zip(*results):
         torch.testing.assert_close(parallel, serial, rtol=1e-12, atol=1e-13)
+        torch.testing.assert_close(unpooled, serial, rtol=1e-12, atol=1e-13)
 
 
-def test_pool_threads_run_single_threaded_and_do_not_nest(monkeypatch):
+def test_pool_threads_run_single_threaded_and_do_not_nest():
     import torchrl_tce.projections._parallel as parallel_module
 
-    monkeypatch.setattr(parallel_module, "ENABLED", True)
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(2)

@@ -1,9 +1,12 @@
-"""Split batched per-matrix work of the projections across CPU cores.
+"""Split batched per-matrix work of the projections across CPU cores (opt-in).
 
 PyTorch runs a batched ``eigvalsh`` on CPU one matrix after another on one thread (the
 per-matrix LAPACK calls are too small to be threaded internally). Calling it on row chunks from a
 small thread pool (the calls release the GIL) uses all of ``torch.get_num_threads()`` cores: on
 the 2-core benchmark machine 256 matrices of dimension 63 took 15-19 ms instead of 25-29 ms.
+That only helps a *contextual* covariance (one matrix per row); TCE's default shared
+covariance projects one matrix. The KL projection therefore uses it only when asked
+(``KLProjection(..., cpu_thread_pool=True)``; ``benchmarks/bench_projection.py`` times both).
 
 Each pool thread runs its ops single threaded: it sets its own OpenMP and MKL thread counts to
 one (per-thread settings, so the caller's intra-op parallelism is untouched). Without that,
@@ -35,8 +38,6 @@ _LOCAL = threading.local()
 
 #: Fewer rows than this run in the calling thread.
 MIN_ROWS = 32
-#: Master switch (tests and benchmarks compare both settings).
-ENABLED = True
 
 
 def _loaded_libraries(prefixes: tuple[str, ...]) -> list[ctypes.CDLL]:
@@ -88,8 +89,7 @@ def _pool() -> ThreadPoolExecutor:
 def parallel_workers(rows: int, device: torch.device) -> int:
     """Number of pool threads to use for ``rows`` rows on ``device`` (1: run in the caller)."""
     if (
-        not ENABLED
-        or rows < MIN_ROWS
+        rows < MIN_ROWS
         or device.type != "cpu"
         or torch.get_num_threads() < 2
         or getattr(_LOCAL, "in_pool", False)

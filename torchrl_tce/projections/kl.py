@@ -121,6 +121,9 @@ class KLProjection(BaseProjection):
         diagonal: scales are std vectors ``[*, n]``.
         rtol: relative tolerance of the multiplier solve on ``KL_cov = eps_cov``.
         max_iter: solver iteration cap.
+        cpu_thread_pool: compute the per-row Gram matrices and eigenvalues of a contextual
+            covariance on a pool of single-threaded workers (CPU, 32 rows or more); see
+            :mod:`torchrl_tce.projections._parallel`. Off by default.
         **kwargs: ``entropy_schedule``, ``trust_region_coef``, ``cov_compute_dtype``,
             ``validate_args`` (see :class:`~torchrl_tce.projections.base.BaseProjection`).
 
@@ -148,6 +151,7 @@ class KLProjection(BaseProjection):
         diagonal: bool = False,
         rtol: float = 1e-10,
         max_iter: int = 60,
+        cpu_thread_pool: bool = False,
         **kwargs: Any,
     ) -> None:
         super().__init__(eps_mean, eps_cov, diagonal=diagonal, **kwargs)
@@ -157,6 +161,7 @@ class KLProjection(BaseProjection):
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
         self.rtol = float(rtol)
         self.max_iter = int(max_iter)
+        self.cpu_thread_pool = bool(cpu_thread_pool)
 
     def cov_distance(self, scale: Tensor, old_scale: Tensor) -> Tensor:
         return kl_cov(scale, old_scale, self.diagonal)
@@ -181,7 +186,8 @@ class KLProjection(BaseProjection):
             return kl_projected_std(scale, aux, eta), iters, None
         K = aux
         with torch.no_grad():
-            gram, lam = gram_and_whitened_eigenvalues(K)  # gram also gives M = I + eta K^T K
+            # gram also gives M = I + eta K^T K
+            gram, lam = gram_and_whitened_eigenvalues(K, self.cpu_thread_pool)
             sol = solve_kl_eta(lam, self.eps_cov, rtol=self.rtol, max_iter=self.max_iter)
             cond_m = (1.0 + sol.eta * lam[:, -1]) / (1.0 + sol.eta * lam[:, 0])
         eta, fprime = sol.eta.to(K.dtype), sol.fprime.to(K.dtype)

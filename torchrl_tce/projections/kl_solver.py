@@ -180,22 +180,24 @@ def _svd_fallback(K: Tensor, lam: Tensor) -> Tensor:
     return lam
 
 
-def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None) -> Tensor:
+def _whitened_eigenvalues(K: Tensor, gram: Tensor | None = None, parallel: bool = False) -> Tensor:
     """Eigenvalues of ``K K^T`` (equivalently of ``K^T K``) in float64, clamped positive.
 
     ``eigvalsh`` resolves the small eigenvalues only to ~machine eps x cond(K K^T) relative;
     rows whose condition number exceeds ``_SVD_FALLBACK_COND`` are recomputed as squared
     singular values of ``K`` (relative error ~eps x cond(K)), which is slower. ``gram`` may
-    pass a precomputed ``K^T K``.
+    pass a precomputed ``K^T K``; ``parallel`` uses the projection thread pool.
     """
     if gram is None:
-        return gram_and_whitened_eigenvalues(K.to(torch.float64))[1]
-    return _svd_fallback(K, batch_parallel(torch.linalg.eigvalsh, gram.to(torch.float64)))
+        return gram_and_whitened_eigenvalues(K.to(torch.float64), parallel)[1]
+    eigvalsh = torch.linalg.eigvalsh
+    gram = gram.to(torch.float64)
+    return _svd_fallback(K, batch_parallel(eigvalsh, gram) if parallel else eigvalsh(gram))
 
 
-def gram_and_whitened_eigenvalues(K: Tensor) -> tuple[Tensor, Tensor]:
-    """``(K^T K in K's dtype, eigenvalues in float64)``, both computed per row chunk on the
-    projection thread pool (:mod:`torchrl_tce.projections._parallel`).
+def gram_and_whitened_eigenvalues(K: Tensor, parallel: bool = False) -> tuple[Tensor, Tensor]:
+    """``(K^T K in K's dtype, eigenvalues in float64)``; with ``parallel`` both are computed per
+    row chunk on the projection thread pool (:mod:`torchrl_tce.projections._parallel`).
 
     Example:
         >>> K = torch.diag(torch.tensor([2.0, 0.5], dtype=torch.float64))[None]
@@ -203,6 +205,9 @@ def gram_and_whitened_eigenvalues(K: Tensor) -> tuple[Tensor, Tensor]:
         >>> gram[0].diagonal(), lam
         (tensor([4.0000, 0.2500], dtype=torch.float64), tensor([[0.2500, 4.0000]], dtype=torch.float64))
     """
+    if not parallel:
+        gram = K.mT @ K
+        return gram, _svd_fallback(K, torch.linalg.eigvalsh(gram.to(torch.float64)))
     gram = torch.empty_like(K)
     lam = torch.empty(K.shape[:-1], dtype=torch.float64, device=K.device)
 
