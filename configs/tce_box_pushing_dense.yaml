@@ -1,4 +1,4 @@
-# TCE on box pushing with the dense reward: reference hyperparameters (DESIGN.md §6).
+# TCE on box pushing with the dense reward: reference hyperparameters (docs/design.md §8).
 experiment: tce_box_pushing_dense
 seed: 0
 env:

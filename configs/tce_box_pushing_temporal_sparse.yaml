@@ -1,4 +1,4 @@
-# TCE on box pushing with the temporally sparse reward: reference hyperparameters (DESIGN.md §6).
+# TCE on box pushing with the temporally sparse reward: reference hyperparameters (docs/design.md §8).
 experiment: tce_box_pushing_temporal_sparse
 seed: 0
 env:

@@ -1,4 +1,4 @@
-# TCE on any Meta-World v3 task (override env.name=metaworld/<task>-v3); reference Meta-World hyperparameters (DESIGN.md §6).
+# TCE on any Meta-World v3 task (override env.name=metaworld/<task>-v3); reference Meta-World hyperparameters (docs/design.md §8).
 experiment: tce_metaworld
 seed: 0
 env:

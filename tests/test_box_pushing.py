@@ -1,6 +1,6 @@
 """Tests of the step-based box pushing env (torchrl_tce.envs.box_pushing).
 
-Expected values are recomputed here from the task definition (DESIGN.md section 7) using
+Expected values are recomputed here from the task definition (docs/design.md §9) using
 quantities read straight from the MuJoCo data (body frames, SciPy rotations), not through the
 env's own reward helpers.
 """
