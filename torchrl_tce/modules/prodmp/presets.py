@@ -1,4 +1,4 @@
-"""ProDMP settings of the reference tasks (DESIGN.md §6), as keyword arguments of :class:`ProDMP`.
+"""ProDMP settings of the reference tasks (docs/design.md §8), as keyword arguments of :class:`ProDMP`.
 
 Example:
     >>> from torchrl_tce.modules import ProDMP

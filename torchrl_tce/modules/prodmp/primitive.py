@@ -49,7 +49,7 @@ class ProDMP(nn.Module):
     exactly. Positions at any times inside the precomputed range are obtained by linear
     interpolation of bases precomputed on a scaled-time grid, so everything is batched over
     arbitrary leading dimensions and differentiable with respect to parameters, boundary
-    conditions and times. Conventions follow the reference implementation (see DESIGN.md §3).
+    conditions and times. Conventions follow the reference implementation (see docs/design.md §5).
 
     Args:
         num_dof: number of degrees of freedom ``D``.
