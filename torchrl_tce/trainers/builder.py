@@ -18,7 +18,12 @@ from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.normalization import RunningNorm
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
 from torchrl_tce.objectives import TCELoss
-from torchrl_tce.projections import BaseProjection, EntropySchedule, make_projection
+from torchrl_tce.projections import (
+    BaseProjection,
+    EntropySchedule,
+    gaussian_entropy,
+    make_projection,
+)
 from torchrl_tce.trainers.config import ACTIVATIONS, RunConfig
 from torchrl_tce.transforms import SegmentSampler
 from torchrl_tce.value import SegmentAdvantage
@@ -107,7 +112,8 @@ def _projection(cfg: RunConfig, num_params: int, num_iters: int) -> BaseProjecti
     if pj.entropy_schedule != "none":
         initial = pj.entropy_initial
         if initial is None:  # the initial policy: std init_std in every direction
-            initial = num_params * (0.5 * (1.0 + math.log(2 * math.pi)) + math.log(cfg.policy.init_std))
+            initial = float(gaussian_entropy(torch.full((num_params,), cfg.policy.init_std,
+                                                        dtype=torch.float64), diagonal=True))
         schedule = EntropySchedule(pj.entropy_schedule, target=pj.entropy_target,
                                    initial=None if pj.entropy_schedule == "constant" else initial,
                                    total_steps=max(num_iters, 1))
