@@ -1,4 +1,5 @@
-# TCE on box pushing with the temporally sparse reward: reference hyperparameters (docs/design.md §8).
+# TCE on box pushing, fixed box start, temporally sparse reward: the paper's official run
+# (docs/design.md §8). Policy and critic lr from the official "list" for the temporally sparse variant.
 experiment: tce_box_pushing_temporal_sparse
 seed: 0
 env:
@@ -16,24 +17,43 @@ mp:
   relative_goal: false
 policy:
   hidden: [128, 128]
+  activation: leaky_relu
+  init: orthogonal
+  init_std: 1.0
+  min_std: 1.0e-4
   lr: 1.0e-4
+  weight_decay: 5.0e-5
   epochs: 50
 critic:
   hidden: [256, 256]
+  activation: leaky_relu
+  init: orthogonal
   lr: 1.0e-3
+  weight_decay: 5.0e-5
   epochs: 50
 projection:
   name: kl
   eps_mean: 0.05
   eps_cov: 5.0e-4
   trust_region_coef: 1.0
+  # the entropy bound falls linearly from the initial policy's entropy to 0 per dimension
+  entropy_schedule: linear
+  entropy_target: 0.0
 segments:
   num_boundaries: 25
+advantage:
+  gamma: 1.0
+  lmbda: 0.95
 train:
-  total_env_steps: 10000000
+  total_env_steps: 20000000
   episodes_per_iter: 76
+  dtype: float64
+  # the official runs decay the lr over 10000 iterations (they stop at 7500)
+  lr_schedule_iters: 10000
+  lr_final_factor: 0.01
 eval:
-  every_iters: 10
-  episodes: 20
+  every_iters: 25
+  episodes: 50
+  final_episodes: 100
 log:
   checkpoint_every_iters: 10

@@ -1,15 +1,19 @@
 """Step-based box pushing environment: a torque-controlled Franka Panda pushes a box to a target.
 
-Physics: timestep 0.002 s, 10 substeps per env step (``dt = 0.02``), 100 steps per episode.
-The step action ``a`` (7-D, in ``[-1, 1]``) becomes the joint torque
-``clip(10 * clip(a, -1, 1) + qfrc_bias, -limits, limits)`` with the bias (gravity and Coriolis)
-compensation recomputed at every substep. The observation (28-D, float64) is
-``[qpos(7), qvel(7), box_pos(3), box_quat(4), target_pos(3), target_quat(4)]``.
+The dynamics are those of the paper's task (docs/design.md §9): timestep 0.002 s, 10 substeps
+per env step (``dt = 0.02``), 100 steps per episode. The step action ``a`` (7-D, in ``[-1, 1]``)
+becomes the joint torque ``clip(10 * clip(a, -1, 1) + qfrc_bias, -90/12, 90/12)``, held for the
+10 substeps; the bias (gravity and Coriolis) is the one MuJoCo computed at the start of the
+previous substep, as in the original, and the motors' force range (87 / 12 N m) clips again.
+The observation (28-D, float64) is
+``[qpos(7), qvel(7), box_pos(3), box_quat(4), target_pos(3), target_quat(4)]``; like the rewards,
+it reads the box and rod poses from the kinematics of the last substep's start.
 
 Each ``reset`` samples the target pose (x in [0.3, 0.6], y in [-0.45, 0.45], uniform yaw, at
-least 0.3 m from the box in the plane), places the box (fixed at (0.4, 0.3) with zero yaw, or
-sampled like the target when ``random_init=True``) and solves the inverse kinematics that puts
-the rod tip 0.15 m above the box centre with the rod pointing down.
+least 0.3 m from the box in the plane) and places the box: fixed at (0.4, 0.3) with yaw pi and
+the arm at the original's fixed pose, or, with ``random_init=True``, sampled like the target with
+the arm placed by the inverse kinematics that puts the tool point 0.15 m above the box centre,
+pointing down. The draws follow the original's order, so a seed gives the original's episode.
 
 Example:
     >>> import numpy as np
@@ -32,9 +36,11 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from torchrl_tce.envs.box_pushing.ik import solve_rod_ik
+from torchrl_tce.envs.box_pushing.ik import solve_tcp_ik
 from torchrl_tce.envs.box_pushing.model import (
     BOX_INIT_POS,
+    BOX_INIT_QUAT,
+    FIXED_INIT_QPOS,
     TORQUE_LIMITS,
     build_box_pushing_model,
 )
@@ -46,19 +52,21 @@ from torchrl_tce.envs.box_pushing.rewards import (
     reward_from_terms,
 )
 
-__all__ = ["BoxPushingEnv"]
+__all__ = ["BoxPushingEnv", "yaw_quat"]
 
 NUM_DOF = 7
 OBS_DIM = 28
-BOX_POS_SLICE = slice(14, 21)  # box pos + quat in the observation
+ARM_POS_SLICE = slice(0, 7)
+BOX_POSE_SLICE = slice(14, 21)  # box pos + quat in the observation
 TARGET_SLICE = slice(21, 28)  # target pos + quat
 PD_GAINS_P = 0.01 * np.array([120.0, 120.0, 120.0, 120.0, 50.0, 30.0, 10.0])
 PD_GAINS_D = 0.01 * np.array([10.0, 10.0, 10.0, 10.0, 6.0, 5.0, 3.0])
 ACTION_SCALE = 10.0
-TARGET_X_RANGE = (0.3, 0.6)
-TARGET_Y_RANGE = (-0.45, 0.45)
+POSE_LOW = np.array([0.3, -0.45, -0.01])  # box and target positions are drawn in this box
+POSE_HIGH = np.array([0.6, 0.45, -0.01])
 MIN_BOX_TARGET_DIST = 0.3
-ROD_START_HEIGHT = 0.15
+TCP_START_HEIGHT = 0.15
+TCP_DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
 _INSTABILITY_WARNINGS = [
     int(mujoco.mjtWarning.mjWARN_BADQACC),
     int(mujoco.mjtWarning.mjWARN_BADQPOS),
@@ -66,8 +74,13 @@ _INSTABILITY_WARNINGS = [
 ]
 
 
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+def yaw_quat(theta: float) -> np.ndarray:
+    """The task's quaternion for a drawn angle ``theta``: ``(sin(theta/2), 0, 0, cos(theta/2))``.
+
+    This is a rotation by ``pi - theta`` about z (the convention of the original task; a uniform
+    ``theta`` gives a uniform yaw either way).
+    """
+    return np.array([np.sin(theta / 2), 0.0, 0.0, np.cos(theta / 2)])
 
 
 class BoxPushingEnv(gym.Env):
@@ -76,7 +89,8 @@ class BoxPushingEnv(gym.Env):
     Args:
         reward_type: ``"dense"``, ``"temporal_sparse"`` or ``"temporal_spatial_sparse"``
             (formulas in :mod:`torchrl_tce.envs.box_pushing.rewards`).
-        random_init: sample the initial box pose too (otherwise (0.4, 0.3, -0.01), zero yaw).
+        random_init: sample the initial box pose too (otherwise (0.4, 0.3, -0.01), yaw pi); the
+            context then also holds the initial arm joints and the box pose.
         render_mode: ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"``.
         width: render width in pixels.
         height: render height in pixels.
@@ -124,21 +138,22 @@ class BoxPushingEnv(gym.Env):
         self.num_dof = NUM_DOF
         self.failure_penalty = UNSTABLE_REWARD
         self._tip_site = self.model.site("rod_tip").id
-        self._box_qpos = slice(7, 14)
+        self._box_body = self.model.body("box").id
+        self._rod_body = self.model.body("push_rod").id
+        box_joint = self.model.joint("box_joint")
+        self._box_qpos = slice(int(box_joint.qposadr[0]), int(box_joint.qposadr[0]) + 7)
+        self._box_qvel = slice(int(box_joint.dofadr[0]), int(box_joint.dofadr[0]) + 6)
         self._target_mocap = self.model.body("target").mocapid[0]
-        self.torque_limits = TORQUE_LIMITS.copy()  # N m, applied by the ctrllimited motors
-        # Views into the MjData buffers (stable for the lifetime of self.data).
-        self._ctrl_view = self.data.ctrl
-        self._bias_view = self.data.qfrc_bias[:NUM_DOF]
+        self.torque_limits = TORQUE_LIMITS.copy()  # N m, the controller's clip
         self._steps = 0
-        self._fixed_init_qpos: np.ndarray | None = None
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(NUM_DOF,), dtype=np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
         mask = np.zeros(OBS_DIM, dtype=bool)
         mask[TARGET_SLICE] = True
         if self.random_init:
-            mask[BOX_POS_SLICE] = True
+            mask[ARM_POS_SLICE] = True
+            mask[BOX_POSE_SLICE] = True
         self.context_mask = mask
 
         from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
@@ -175,9 +190,9 @@ class BoxPushingEnv(gym.Env):
         return self.data.site_xpos[self._tip_site].copy()
 
     @property
-    def rod_axis(self) -> np.ndarray:
-        """Unit vector along the rod, from the hand to the tip."""
-        return self.data.site_xmat[self._tip_site].reshape(3, 3)[:, 2].copy()
+    def rod_quat(self) -> np.ndarray:
+        """Copy of the rod's orientation (w, x, y, z); ``(0, 1, 0, 0)`` points it down."""
+        return self.data.xquat[self._rod_body].copy()
 
     # ------------------------------------------------------------------ control
     def tracking_action(self, des_pos: np.ndarray, des_vel: np.ndarray) -> np.ndarray:
@@ -217,13 +232,14 @@ class BoxPushingEnv(gym.Env):
             d.qpos[:NUM_DOF] = self._checked(qpos, NUM_DOF, "qpos")
         if qvel is not None:
             d.qvel[:NUM_DOF] = self._checked(qvel, NUM_DOF, "qvel")
+        box = self._box_qpos.start
         if box_pos is not None:
-            d.qpos[7:10] = self._checked(box_pos, 3, "box_pos")
-            d.qvel[7:13] = 0.0
+            d.qpos[box : box + 3] = self._checked(box_pos, 3, "box_pos")
+            d.qvel[self._box_qvel] = 0.0
         if box_quat is not None:
             quat = self._checked(box_quat, 4, "box_quat")
-            d.qpos[10:14] = quat / np.linalg.norm(quat)
-            d.qvel[7:13] = 0.0
+            d.qpos[box + 3 : box + 7] = quat / np.linalg.norm(quat)
+            d.qvel[self._box_qvel] = 0.0
         if target_pos is not None:
             d.mocap_pos[self._target_mocap] = self._checked(target_pos, 3, "target_pos")
         if target_quat is not None:
@@ -243,12 +259,12 @@ class BoxPushingEnv(gym.Env):
         return BoxPushingState(
             qpos=d.qpos[:NUM_DOF].copy(),
             qvel=d.qvel[:NUM_DOF].copy(),
-            box_pos=d.qpos[7:10].copy(),
-            box_quat=d.qpos[10:14].copy(),
+            box_pos=d.xpos[self._box_body].copy(),
+            box_quat=d.xquat[self._box_body].copy(),
             target_pos=d.mocap_pos[self._target_mocap].copy(),
             target_quat=d.mocap_quat[self._target_mocap].copy(),
             rod_tip_pos=self.rod_tip_pos,
-            rod_axis=self.rod_axis,
+            rod_quat=self.rod_quat,
             torque=torque,
         )
 
@@ -258,7 +274,8 @@ class BoxPushingEnv(gym.Env):
             [
                 d.qpos[:NUM_DOF],
                 d.qvel[:NUM_DOF],
-                d.qpos[self._box_qpos],
+                d.xpos[self._box_body],
+                d.xquat[self._box_body],
                 d.mocap_pos[self._target_mocap],
                 d.mocap_quat[self._target_mocap],
             ]
@@ -268,43 +285,31 @@ class BoxPushingEnv(gym.Env):
         return obs
 
     # ------------------------------------------------------------------ gym API
+    def _sample_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        pos = self.np_random.uniform(low=POSE_LOW, high=POSE_HIGH)
+        return pos, yaw_quat(self.np_random.uniform(0.0, 2.0 * np.pi))
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        rng = self.np_random
         mujoco.mj_resetData(self.model, self.data)
         if self.random_init:
-            box_pos = np.array(
-                [rng.uniform(*TARGET_X_RANGE), rng.uniform(*TARGET_Y_RANGE), BOX_INIT_POS[2]]
-            )
-            box_quat = _yaw_quat(rng.uniform(0.0, 2.0 * np.pi))
+            box_pos, box_quat = self._sample_pose()
         else:
-            box_pos = BOX_INIT_POS.copy()
-            box_quat = _yaw_quat(0.0)
-        while True:
-            target_xy = np.array([rng.uniform(*TARGET_X_RANGE), rng.uniform(*TARGET_Y_RANGE)])
-            if np.linalg.norm(target_xy - box_pos[:2]) >= MIN_BOX_TARGET_DIST:
-                break
-        target_pos = np.array([target_xy[0], target_xy[1], BOX_INIT_POS[2]])
-        target_quat = _yaw_quat(rng.uniform(0.0, 2.0 * np.pi))
-
-        if self.random_init or self._fixed_init_qpos is None:
-            tip_goal = box_pos + np.array([0.0, 0.0, ROD_START_HEIGHT])
-            result = solve_rod_ik(self.model, self.data, tip_goal, np.array([0.0, 0.0, -1.0]))
-            if not self.random_init:
-                self._fixed_init_qpos = result.qpos
-            arm_qpos = result.qpos
-        else:
-            arm_qpos = self._fixed_init_qpos
+            box_pos, box_quat = BOX_INIT_POS.copy(), BOX_INIT_QUAT.copy()
+        target_pos, target_quat = self._sample_pose()
+        while np.linalg.norm(target_pos[:2] - box_pos[:2]) < MIN_BOX_TARGET_DIST:
+            target_pos, target_quat = self._sample_pose()
         d = self.data
-        d.qpos[:NUM_DOF] = arm_qpos
-        d.qvel[:] = 0.0
-        d.qpos[7:10] = box_pos
-        d.qpos[10:14] = box_quat
+        d.qpos[self._box_qpos] = np.concatenate([box_pos, box_quat])
         d.mocap_pos[self._target_mocap] = target_pos
         d.mocap_quat[self._target_mocap] = target_quat
-        # Leaves the data at "after mj_step1" for the substep loop in step().
+        if self.random_init:
+            tcp_goal = box_pos + np.array([0.0, 0.0, TCP_START_HEIGHT])
+            d.qpos[:NUM_DOF] = solve_tcp_ik(self.model, d, tcp_goal, TCP_DOWN_QUAT).qpos
+        else:
+            d.qpos[:NUM_DOF] = FIXED_INIT_QPOS
         mujoco.mj_forward(self.model, d)
         self._steps = 0
         if self.render_mode == "human":
@@ -345,14 +350,12 @@ class BoxPushingEnv(gym.Env):
 
         torque = ACTION_SCALE * np.clip(action, -1.0, 1.0)
         model, d = self.model, self.data
-        ctrl, bias = self._ctrl_view, self._bias_view
+        # The bias compensation is held for the whole step: MuJoCo computed it at the start of
+        # the previous substep (or in reset's mj_forward).
+        np.clip(torque + d.qfrc_bias[:NUM_DOF], -self.torque_limits, self.torque_limits,
+                out=d.ctrl)
         warnings_before = self._warning_count()
-        for _ in range(self.frame_skip):
-            # qfrc_bias is current: mj_forward (reset) or mj_step1 (previous substep) ran last.
-            # The motors are ctrllimited, so MuJoCo clips the sum to the torque limits.
-            np.add(torque, bias, out=ctrl)
-            mujoco.mj_step2(model, d)
-            mujoco.mj_step1(model, d)
+        mujoco.mj_step(model, d, nstep=self.frame_skip)
         unstable = self._warning_count() > warnings_before or not (
             np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
         )

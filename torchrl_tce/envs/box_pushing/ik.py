@@ -1,17 +1,20 @@
-"""Damped-least-squares inverse kinematics for the rod end-effector.
+"""Inverse kinematics that places the arm above the box at reset, as the original task does.
 
-The task is 6 rows: the rod tip position (3) and the rod axis direction (3 rows of rank 2; the
-rotation about the rod is left free). A null-space term pulls the arm towards a comfortable
-posture, and every iterate is clipped to the joint limits.
+The procedure is the original's (so that a random box pose gets the same arm pose): a weighted,
+regularised least-squares velocity for the tool point ``tcp`` (position and the Siciliano
+quaternion error, both clipped), plus a null-space velocity towards a home posture that also
+pushes away from the joint limits, integrated with an adaptive step (shrunk by 0.7 when the error
+grows, grown by 1.025 otherwise) from the start posture until the squared error falls below
+1e-5 or 1000 steps pass. Every iterate is clipped to the task's joint limits.
 
 Example:
     >>> import mujoco, numpy as np
     >>> from torchrl_tce.envs.box_pushing.model import build_box_pushing_model
-    >>> from torchrl_tce.envs.box_pushing.ik import solve_rod_ik
+    >>> from torchrl_tce.envs.box_pushing.ik import solve_tcp_ik
     >>> model = build_box_pushing_model()
     >>> data = mujoco.MjData(model)
-    >>> res = solve_rod_ik(model, data, np.array([0.4, 0.3, 0.14]), np.array([0.0, 0.0, -1.0]))
-    >>> bool(res.position_error < 1e-4)
+    >>> res = solve_tcp_ik(model, data, np.array([0.4, 0.3, 0.14]), np.array([0.0, 1.0, 0.0, 0.0]))
+    >>> bool(res.squared_error < 1e-5)
     True
 """
 
@@ -24,100 +27,109 @@ import numpy as np
 
 from torchrl_tce.envs.box_pushing.model import JOINT_POS_MAX, JOINT_POS_MIN
 
-__all__ = ["COMFORT_POSTURE", "IKResult", "solve_rod_ik"]
+__all__ = ["IKResult", "START_POSTURE", "quaternion_error", "solve_tcp_ik"]
 
-COMFORT_POSTURE = np.array([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0])
+START_POSTURE = np.array([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0])
+HOME_POSTURE = np.array(
+    [3.57795216e-09, 1.74532920e-01, 3.30500960e-08, -8.72664630e-01, -1.14096181e-07,
+     1.22173047e00, 7.85398126e-01]
+)
+TASK_GAINS = np.array([33.9403713446798, 30.9403713446798, 33.9403713446798,
+                       27.69370238555632, 33.98706171459314, 30.9185531893281])
+NULL_GAINS = 5.0 * np.array([7.675519770796831, 2.676935478437176, 8.539040163444975,
+                             1.270446361314313, 8.87752182480855, 2.186782233762969,
+                             4.414432577659688])
+LIMIT_GAIN = 20.0
+LIMIT_MARGIN = 0.1
+REGULARISATION = 1e-6
 
 
 @dataclass
 class IKResult:
-    """Solution of :func:`solve_rod_ik`."""
+    """Solution of :func:`solve_tcp_ik`."""
 
     qpos: np.ndarray  # [7] joint positions
-    position_error: float  # ||tip - target|| (m)
-    axis_error: float  # angle between the rod axis and the desired axis (rad)
+    squared_error: float  # |pos error|^2 + |quat - quat_target|^2 at the solution
     iterations: int
 
 
-def solve_rod_ik(
+def quaternion_error(current: np.ndarray, desired: np.ndarray) -> np.ndarray:
+    """Orientation error (3) between unit quaternions ``(w, x, y, z)`` (Siciliano eq. 3.91)."""
+    v_c, v_d = current[1:], desired[1:]
+    return current[0] * v_d - desired[0] * v_c - np.cross(v_d, v_c)
+
+
+def solve_tcp_ik(
     model: mujoco.MjModel,
     data: mujoco.MjData,
-    tip_target: np.ndarray,
-    axis_target: np.ndarray,
-    q_init: np.ndarray | None = None,
-    q_comfort: np.ndarray = COMFORT_POSTURE,
-    site_name: str = "rod_tip",
-    damping: float = 1e-2,
-    null_gain: float = 0.3,
-    max_step: float = 0.2,
-    max_iterations: int = 200,
+    pos_target: np.ndarray,
+    quat_target: np.ndarray,
+    q_start: np.ndarray = START_POSTURE,
+    body_name: str = "tcp",
     tolerance: float = 1e-5,
+    max_iterations: int = 1000,
 ) -> IKResult:
-    """Find arm joints placing the rod tip at ``tip_target`` with its axis along ``axis_target``.
+    """Joint positions putting body ``body_name`` at ``pos_target`` with ``quat_target``.
 
-    Only the first 7 position coordinates of ``data`` (the arm) are changed; the function runs
-    forward kinematics on ``data`` and leaves it at the solution.
+    Only the arm coordinates ``qpos[:7]`` of ``data`` change; ``data`` is left at the solution
+    after :func:`mujoco.mj_forward`.
 
     Args:
         model: the box pushing model.
         data: scratch or live data of ``model``.
-        tip_target: desired tip position [3] (m, world frame).
-        axis_target: desired rod axis [3] (normalised internally); ``[0, 0, -1]`` points down.
-        q_init: start of the iteration (default ``q_comfort``).
-        q_comfort: posture the null-space term pulls towards.
-        site_name: the tip site.
-        damping: the damping lambda of ``J^T (J J^T + lambda^2 I)^-1``.
-        null_gain: gain of the null-space pull per iteration.
-        max_step: largest joint change per iteration (rad, infinity norm).
-        max_iterations: iteration cap.
-        tolerance: stop when the task error and the null-space step both fall below this.
+        pos_target: world position [3] of the tool point.
+        quat_target: world orientation [4] ``(w, x, y, z)``; ``(0, 1, 0, 0)`` points it down.
+        q_start: the first iterate.
+        body_name: the tool body.
+        tolerance: stop once the squared error falls below it.
+        max_iterations: step cap.
     """
-    tip_target = np.asarray(tip_target, dtype=np.float64)
-    axis_target = np.asarray(axis_target, dtype=np.float64)
-    if tip_target.shape != (3,) or axis_target.shape != (3,):
+    pos_target = np.asarray(pos_target, dtype=np.float64)
+    quat_target = np.asarray(quat_target, dtype=np.float64)
+    if pos_target.shape != (3,) or quat_target.shape != (4,):
         raise ValueError(
-            f"tip_target and axis_target must have shape (3,), got {tip_target.shape} and "
-            f"{axis_target.shape}"
+            f"pos_target and quat_target must have shapes (3,) and (4,), got {pos_target.shape} "
+            f"and {quat_target.shape}"
         )
-    axis_target = axis_target / np.linalg.norm(axis_target)
-    site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site_name)
-    if site_id < 0:
-        raise ValueError(f"site_name {site_name!r} is not a site of the model")
-    q = np.array(COMFORT_POSTURE if q_init is None else q_init, dtype=np.float64)
+    body = model.body(body_name).id
     jacp = np.zeros((3, model.nv))
     jacr = np.zeros((3, model.nv))
-    eye7 = np.eye(7)
+    q = np.array(q_start, dtype=np.float64)
+    qd = np.zeros(7)
+    dt = 1e-3
+    best = np.inf
+    err_sq = np.inf
     iterations = 0
-    for iterations in range(1, max_iterations + 1):  # noqa: B007 (reported after the loop)
+    while True:
+        q_previous = q
+        q = np.clip(q + dt * qd, JOINT_POS_MIN, JOINT_POS_MAX)
         data.qpos[:7] = q
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        tip = data.site_xpos[site_id]
-        axis = data.site_xmat[site_id].reshape(3, 3)[:, 2]
-        error = np.concatenate([tip_target - tip, axis_target - axis])
-        mujoco.mj_jacSite(model, data, jacp, jacr, site_id)
-        # d(axis)/dt = omega x axis = -[axis]_x omega
-        skew = np.array(
-            [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
-        )
-        jac = np.vstack([jacp[:, :7], -skew @ jacr[:, :7]])
-        gram = jac @ jac.T + damping**2 * np.eye(6)
-        pinv = jac.T @ np.linalg.solve(gram, np.eye(6))
-        # Exact projector (the damped one would leave a residual pull on the task).
-        null_space = eye7 - np.linalg.pinv(jac, rcond=1e-4) @ jac
-        null_step = null_gain * null_space @ (q_comfort - q)
-        if np.linalg.norm(error) < tolerance and np.linalg.norm(null_step) < tolerance:
+        mujoco.mj_forward(model, data)
+        pos, quat = data.xpos[body].copy(), data.xquat[body].copy()
+        if np.linalg.norm(quat - quat_target) > np.linalg.norm(quat + quat_target):
+            quat = -quat
+        pos_err = np.clip(pos_target - pos, -0.1, 0.1)
+        rot_err = np.clip(quaternion_error(quat, quat_target), -0.5, 0.5)
+        err_sq = float(np.sum(pos_err**2) + np.sum((quat - quat_target) ** 2))
+        if err_sq > best:  # overshoot: retry from the previous iterate with a shorter step
+            q = q_previous
+            dt *= 0.7
+            continue
+        dt *= 1.025
+        if err_sq < tolerance or iterations > max_iterations:
             break
-        dq = pinv @ error + null_step
-        dq *= min(1.0, max_step / max(np.abs(dq).max(), 1e-12))
-        q = np.clip(q + dq, JOINT_POS_MIN, JOINT_POS_MAX)
+        best = err_sq
+        mujoco.mj_jacBody(model, data, jacp, jacr, body)
+        jac = np.vstack([jacp[:, :7], jacr[:, :7]])
+        qd_null = NULL_GAINS * (HOME_POSTURE - q)
+        high = q > JOINT_POS_MAX - LIMIT_MARGIN
+        low = q < JOINT_POS_MIN + LIMIT_MARGIN
+        qd_null[high] += LIMIT_GAIN * (JOINT_POS_MAX - LIMIT_MARGIN - q)[high]
+        qd_null[low] += LIMIT_GAIN * (JOINT_POS_MIN + LIMIT_MARGIN - q)[low]
+        gram = jac @ jac.T + REGULARISATION * np.eye(6)
+        task = np.concatenate([pos_err, rot_err])
+        qd = jac.T @ np.linalg.solve(gram, TASK_GAINS * task - jac @ qd_null) + qd_null
+        iterations += 1
     data.qpos[:7] = q
-    mujoco.mj_kinematics(model, data)
-    tip = data.site_xpos[site_id]
-    axis = data.site_xmat[site_id].reshape(3, 3)[:, 2]
-    return IKResult(
-        qpos=q.copy(),
-        position_error=float(np.linalg.norm(tip - tip_target)),
-        axis_error=float(np.arccos(np.clip(axis @ axis_target, -1.0, 1.0))),
-        iterations=iterations,
-    )
+    mujoco.mj_forward(model, data)
+    return IKResult(qpos=q.copy(), squared_error=err_sq, iterations=iterations)

@@ -6,13 +6,14 @@ commanded torque *without* bias compensation, i.e. ``10 * clip(action, -1, 1)``.
 
 Reward types (``dist = ||box - target||``, ``rot = rotation_distance(box, target)``,
 ``tip = clip(||box - rod_tip||, 0.05, 100)``, ``limits`` = joint limit penalty,
-``tilt`` = rod tilt penalty):
+``tilt`` = rod tilt penalty, ``tilt/pi`` once the rod's rotation from pointing down exceeds
+pi/4):
 
 * ``"dense"`` (every step): ``limits - 2 tip - 3.5 dist - rot/pi - 5e-4 |torque|^2 - tilt``.
 * ``"temporal_sparse"``: every step ``limits - 2 tip - 0.02 |torque|^2 - tilt``; at the last step
   additionally ``-350 dist - 100 rot/pi - 50 |qvel|``.
 * ``"temporal_spatial_sparse"``: the same per-step terms; at the last step, only when
-  ``dist < 0.1``, the bonus ``300 + clip(-350 dist, -100, 0) + clip(-100 rot/pi, -100, 0)``
+  ``dist < 0.1``, the bonus ``300 + clip(-1050 dist, -100, 0) + clip(-150 rot/pi, -100, 0)``
   (a positive reward only for ending near the target, shaped inside that radius).
 
 Example:
@@ -66,7 +67,7 @@ class BoxPushingState:
     target_pos: np.ndarray  # [3]
     target_quat: np.ndarray  # [4]
     rod_tip_pos: np.ndarray  # [3]
-    rod_axis: np.ndarray  # [3] unit vector from the hand to the tip
+    rod_quat: np.ndarray  # [4] (w, x, y, z) of the rod body; (0, 1, 0, 0) points it down
     torque: np.ndarray  # [7] 10 * clip(action, -1, 1)
 
 
@@ -87,9 +88,16 @@ def joint_limit_penalty(qpos: np.ndarray, qvel: np.ndarray) -> float:
     return -float(pos_violation.sum() + vel_violation.sum())
 
 
-def rod_tilt(rod_axis: np.ndarray) -> float:
-    """Angle (rad) between the rod axis and the downward vertical."""
-    return math.acos(max(-1.0, min(1.0, -float(rod_axis[2]) / _norm3(rod_axis))))
+ROD_DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def rod_tilt(rod_quat: np.ndarray) -> float:
+    """Rotation distance (rad) of the rod's orientation from pointing straight down.
+
+    As in the original task this is the full rotation angle to ``(0, 1, 0, 0)``, so a rotation
+    about the rod's own axis counts too.
+    """
+    return rotation_distance(rod_quat, ROD_DOWN_QUAT)
 
 
 def is_success(
@@ -119,7 +127,7 @@ class RewardTerms:
             box_goal_pos_dist=_norm3(state.box_pos - state.target_pos),
             box_goal_rot_dist=rotation_distance(state.box_quat, state.target_quat),
             rod_tip_box_dist=_norm3(state.box_pos - state.rod_tip_pos),
-            rod_tilt=rod_tilt(state.rod_axis),
+            rod_tilt=rod_tilt(state.rod_quat),
             joint_limit_penalty=joint_limit_penalty(state.qpos, state.qvel),
             torque_sq_sum=float(state.torque @ state.torque),
             qvel_norm=math.sqrt(float(state.qvel @ state.qvel)),
@@ -158,7 +166,7 @@ def reward_from_terms(terms: RewardTerms, reward_type: str, last_step: bool) -> 
     if reward_type == "temporal_spatial_sparse":
         reward = _step_terms(terms, 0.02)
         if last_step and dist < SPATIAL_BONUS_RADIUS:
-            reward += 300.0 + max(-350.0 * dist, -100.0) + max(-100.0 * rot / math.pi, -100.0)
+            reward += 300.0 + max(-1050.0 * dist, -100.0) + max(-150.0 * rot / math.pi, -100.0)
         return reward
     raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
 
