@@ -160,25 +160,39 @@ def test_same_seed_same_run(tmp_path, workers):
     assert first[0]["train_return"] != other[0]["train_return"]
 
 
-def test_minibatches_come_from_a_replay_buffer_without_replacement(tmp_path, monkeypatch):
+@pytest.mark.parametrize("reference", [False, True])
+def test_minibatches_come_from_a_replay_buffer_without_replacement(tmp_path, monkeypatch, reference):
     cfg = config(tmp_path, "train.total_env_steps=400", "train.episodes_per_iter=8",
                  "policy.epochs=2", "critic.epochs=1", "policy.minibatches=3", "critic.minibatches=2",
                  "eval.every_iters=0", "eval.final_episodes=0", "log.logger=none")
     trainer = TCETrainer(cfg)
+    trainer.reference_update = reference
     seen = {"actor": [], "critic": []}
-    actor_loss, critic_loss = trainer.loss.actor_loss, trainer.loss.critic_loss
+    if reference:  # the loss gets the buffer's minibatches (tensordicts with their "index")
+        actor_loss, critic_loss = trainer.loss.actor_loss, trainer.loss.critic_loss
 
-    def record(kind, fn):
-        def wrapped(td, *args, **kwargs):
-            seen[kind].append(td["index"].tolist())
-            return fn(td, *args, **kwargs)
-        return wrapped
+        def record(kind, fn):
+            def wrapped(td, *args, **kwargs):
+                seen[kind].append(td["index"].tolist())
+                return fn(td, *args, **kwargs)
+            return wrapped
 
-    monkeypatch.setattr(trainer.loss, "actor_loss", record("actor", actor_loss))
-    monkeypatch.setattr(trainer.loss, "critic_loss", record("critic", critic_loss))
+        monkeypatch.setattr(trainer.loss, "actor_loss", record("actor", actor_loss))
+        monkeypatch.setattr(trainer.loss, "critic_loss", record("critic", critic_loss))
+    else:  # the buffer's sampler gives the episode indices of the minibatches
+        minibatches = trainer._minibatches
+
+        def recorded(buffer, epochs, size):
+            kind = "actor" if buffer is trainer.policy_buffer else "critic"
+            for index in minibatches(buffer, epochs, size):
+                seen[kind].append(index.tolist())
+                yield index
+
+        monkeypatch.setattr(trainer, "_minibatches", recorded)
     trainer.train()
     # ceil(8 / 3) = 3 episodes per minibatch: 3 + 3 + 2 per epoch, each episode once
     assert [len(m) for m in seen["actor"]] == [3, 3, 2, 3, 3, 2]
+    assert [len(m) for m in seen["critic"]] == [4, 4]
     for epoch in (seen["actor"][:3], seen["actor"][3:], seen["critic"]):
         assert sorted(i for m in epoch for i in m) == list(range(8))
     assert seen["actor"][:3] != seen["actor"][3:]  # reshuffled per epoch

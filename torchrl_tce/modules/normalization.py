@@ -10,8 +10,8 @@ class RunningNorm(nn.Module):
     """Normalises inputs with a running mean and variance, updated explicitly by :meth:`update`.
 
     Statistics are merged batch-wise (parallel Welford), kept in float64 buffers (saved in the
-    state dict) and only change when :meth:`update` is called, so a forward pass inside a loss
-    never moves them.
+    state dict; ``module.to(dtype)`` leaves them float64) and only change when :meth:`update` is
+    called, so a forward pass inside a loss never moves them.
 
     Args:
         dim: feature size.
@@ -34,6 +34,16 @@ class RunningNorm(nn.Module):
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    def _apply(self, fn, recurse=True):
+        # Module.to / .double() / .half() may move the statistics but never change their dtype
+        stats = {name: getattr(self, name) for name in ("mean", "var", "count")}
+        super()._apply(fn, recurse)
+        for name, old in stats.items():
+            new = getattr(self, name)
+            if new.dtype != torch.float64:
+                setattr(self, name, old.to(new.device))
+        return self
 
     @torch.no_grad()
     def update(self, values: torch.Tensor, mask: torch.Tensor | None = None) -> None:

@@ -17,7 +17,10 @@ from torch.distributions import MultivariateNormal
 from torch.nn import functional as F  # noqa: N812
 from torchrl.modules import MLP, ProbabilisticActor
 
+from torchrl_tce.modules.init import HIDDEN_GAIN, orthogonal_init_
 from torchrl_tce.modules.prodmp import ProDMP, ProDMPModule
+
+MEAN_HEAD_GAIN = 0.01
 
 
 def _inverse_softplus(value: float) -> float:
@@ -65,6 +68,9 @@ class GaussianMPPolicyNet(nn.Module):
             contexts (the TCE default), returned expanded to the batch without a copy.
         init_std: initial standard deviation of every parameter.
         min_std: lower bound of the diagonal of the Cholesky factor.
+        init: ``"default"`` (PyTorch's Linear init for the hidden layers, the mean head
+            ``U(-1e-3, 1e-3)``) or ``"orthogonal"`` (gain ``sqrt(2)`` on the hidden layers,
+            ``0.01`` on the mean head); biases start at zero, the covariance at ``init_std``.
 
     Example:
         >>> net = GaussianMPPolicyNet(context_dim=7, num_params=63)
@@ -82,8 +88,11 @@ class GaussianMPPolicyNet(nn.Module):
         contextual_cov: bool = False,
         init_std: float = 1.0,
         min_std: float = 1e-5,
+        init: str = "default",
     ) -> None:
         super().__init__()
+        if init not in ("default", "orthogonal"):
+            raise ValueError(f"init must be 'default' or 'orthogonal', got {init!r}")
         for name, value in (("context_dim", context_dim), ("num_params", num_params)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value}")
@@ -102,8 +111,12 @@ class GaussianMPPolicyNet(nn.Module):
             nn.init.zeros_(self.cov_head.bias)
         else:
             self.cov_raw = nn.Parameter(torch.zeros(self.chol.num_raw))
-        nn.init.uniform_(self.mean_head.weight, -1e-3, 1e-3)
-        nn.init.zeros_(self.mean_head.bias)
+        if init == "orthogonal":
+            orthogonal_init_(self.body, output_gain=HIDDEN_GAIN)  # every body layer is hidden
+            orthogonal_init_(self.mean_head, output_gain=MEAN_HEAD_GAIN)
+        else:
+            nn.init.uniform_(self.mean_head.weight, -1e-3, 1e-3)
+            nn.init.zeros_(self.mean_head.bias)
 
     def shared_scale_tril(self) -> torch.Tensor:
         """The non-contextual Cholesky factor ``[P, P]``."""

@@ -1,5 +1,5 @@
 """Loss modules."""
 
-from torchrl_tce.objectives.tce import TCELoss
+from torchrl_tce.objectives.tce import ActorInputs, TCELoss
 
-__all__ = ["TCELoss"]
+__all__ = ["ActorInputs", "TCELoss"]

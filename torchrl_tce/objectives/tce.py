@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -14,7 +15,7 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_tce.layout import batch_scalar, require
-from torchrl_tce.modules.prodmp import ProDMP
+from torchrl_tce.modules.prodmp import ProDMP, SegmentBasis
 from torchrl_tce.projections import BaseProjection, gaussian_entropy
 from torchrl_tce.value import SegmentAdvantage
 
@@ -38,6 +39,44 @@ def _shared_rows(value: torch.Tensor, batch_ndim: int) -> torch.Tensor | None:
 def _all_rows_equal(value: torch.Tensor) -> bool:
     flat = value.reshape(value.shape[0], -1)
     return bool((flat == flat[:1]).all())
+
+
+class ActorInputs(NamedTuple):
+    """What the policy loss reads from a batch, fixed while the policy changes
+    (:meth:`TCELoss.actor_inputs`): the actor's inputs, the stored old policy (its factor
+    ``[P, P]`` when the batch shares it), the old segment log-likelihoods, the segment
+    advantages and validity ``[N, K]``, the segments' basis and boundary positions."""
+
+    actor_in: TensorDictBase
+    old_loc: torch.Tensor
+    old_scale: torch.Tensor
+    old_log_prob: torch.Tensor
+    advantage: torch.Tensor
+    valid: torch.Tensor
+    segments: SegmentBasis
+    positions: torch.Tensor
+
+    def select(self, index: torch.Tensor) -> ActorInputs:
+        """The episodes ``index`` (a minibatch)."""
+        shared = self.old_scale.ndim == 2
+        return ActorInputs(
+            self.actor_in[index], self.old_loc[index],
+            self.old_scale if shared else self.old_scale[index], self.old_log_prob[index],
+            self.advantage[index], self.valid[index], self.segments.select(index),
+            self.positions[index],
+        )
+
+    def old_scale_tril(self, shared: bool) -> torch.Tensor:
+        """The old factor in the layout of the new one: ``[P, P]`` if ``shared`` else per row."""
+        if not shared:
+            rows = self.old_loc.shape[:-1]
+            return self.old_scale.expand(*rows, -1, -1) if self.old_scale.ndim == 2 else self.old_scale
+        if self.old_scale.ndim != 2:
+            raise ValueError(
+                "the policy's covariance is shared but the stored old scale_tril differs across "
+                "episodes: the batch mixes data of several policy versions"
+            )
+        return self.old_scale
 
 
 class TCELoss(LossModule):
@@ -243,9 +282,9 @@ class TCELoss(LossModule):
         return self
 
     # ------------------------------------------------------------ pieces
-    def _segment_inputs(self, tensordict: TensorDictBase):
-        """Segment times ``[N, K, 2]`` (or ``[K, 2]`` when the batch shares them), the boundary
-        positions ``[N, K, 2, D]`` and the boundary condition."""
+    def _segment_terms(self, tensordict: TensorDictBase) -> tuple[SegmentBasis, torch.Tensor]:
+        """The segments' :class:`SegmentBasis` (shared when the batch shares the segment times)
+        and the boundary positions ``[N, K, 2 D]`` (DoF-major)."""
         keys = self.tensor_keys
         index = require(tensordict, keys.segment_index, "SegmentSampler")
         pos = require(tensordict, keys.action, "the policy (the desired trajectory)")
@@ -261,39 +300,37 @@ class TCELoss(LossModule):
         init_time = batch_scalar(init_time, batch)
         positions = torch.take_along_dim(pos, index.flatten(-2)[..., None], dim=-2)
         positions = positions.unflatten(-2, index.shape[-2:])
+        if not bool(torch.isfinite(positions).all()):
+            raise ValueError(f"{keys.action} holds non-finite positions at segment boundaries")
         times = init_time[..., None, None] + (index + 1).to(init_time.dtype) * self.prodmp.dt
         # Same segment times for the whole batch: the segment covariances then depend on the
         # episode only through L and are computed once for a shared L.
         if index.ndim == 3 and _all_rows_equal(index) and _all_rows_equal(init_time[:, None]):
             times, init_time = times[0], init_time[0]
-        return times, positions, init_time, init_pos, init_vel
+        basis = self.prodmp.segment_basis(times, init_time, init_pos, init_vel)
+        return basis, ProDMP.flatten_dof_major(positions)
+
+    def _log_prob(self, basis: SegmentBasis, positions: torch.Tensor, loc: torch.Tensor,
+                  scale_tril: torch.Tensor) -> torch.Tensor:
+        dist = self.prodmp.segment_distribution_from(basis, loc, scale_tril, reg=self.segment_reg)
+        return dist.log_prob(positions)
 
     def segment_log_prob(self, tensordict: TensorDictBase, loc: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
         """Log-likelihood ``[N, K]`` of the episodes' segment positions under ``N(loc, L L^T)``."""
-        times, positions, init_time, init_pos, init_vel = self._segment_inputs(tensordict)
-        if not bool(torch.isfinite(positions).all()):
-            raise ValueError(f"{self.tensor_keys.action} holds non-finite positions at segment boundaries")
-        dist = self.prodmp.segment_distribution(times, loc, scale_tril, init_time, init_pos,
-                                                init_vel, reg=self.segment_reg)
-        return dist.log_prob(ProDMP.flatten_dof_major(positions))
+        return self._log_prob(*self._segment_terms(tensordict), loc, scale_tril)
 
-    def _old_policy(self, tensordict: TensorDictBase, shared: bool):
+    def _old_policy(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """The stored old policy; its factor ``[P, P]`` when every episode has the same one."""
         loc = require(tensordict, self.tensor_keys.loc, "the policy at collection")
         scale_tril = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
-        if shared:
-            if not _all_rows_equal(scale_tril):
-                raise ValueError(
-                    "the policy's covariance is shared but the stored old scale_tril differs across "
-                    "episodes: the batch mixes data of several policy versions"
-                )
-            scale_tril = scale_tril[0]
+        rows = scale_tril.flatten(0, -3) if scale_tril.ndim > 2 else None
+        if rows is not None and _all_rows_equal(rows):
+            scale_tril = rows[0]
         return loc, scale_tril
 
     @torch.no_grad()
     def _old_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
-        scale = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
-        loc, scale = self._old_policy(tensordict, _all_rows_equal(scale))
-        return self.segment_log_prob(tensordict, loc, scale)
+        return self.segment_log_prob(tensordict, *self._old_policy(tensordict))
 
     def old_segment_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
         """Segment log-likelihoods ``[N, K]`` under the stored old policy, cached in ``tensordict``.
@@ -319,31 +356,46 @@ class TCELoss(LossModule):
         keys = self.tensor_keys
         return require(out, keys.loc, "the actor network"), require(out, keys.scale_tril, "the actor network")
 
-    def actor_loss(self, tensordict: TensorDictBase, step: int | None = None) -> TensorDict:
+    def actor_inputs(self, tensordict: TensorDictBase) -> ActorInputs:
+        """Everything :meth:`actor_loss` reads from ``tensordict`` that does not depend on the
+        current policy, checked and precomputed once (the policy epochs of an iteration reuse
+        it; :meth:`ActorInputs.select` takes minibatches)."""
+        keys = self.tensor_keys
+        actor_in = tensordict.select(*self.actor_network.in_keys, strict=False)
+        for key in self.actor_network.in_keys:
+            require(actor_in, key, "the episodic env (the actor's in_keys)")
+        basis, positions = self._segment_terms(tensordict)
+        old_loc, old_scale = self._old_policy(tensordict)
+        old_logp = tensordict.get(keys.old_segment_log_prob, None)
+        if old_logp is None:
+            with torch.no_grad():
+                old_logp = self._log_prob(basis, positions, old_loc, old_scale)
+        advantage = require(tensordict, keys.segment_advantage, "the value estimator")
+        valid = require(tensordict, keys.segment_valid, "the value estimator").to(torch.bool)
+        if advantage.shape != old_logp.shape or valid.shape != old_logp.shape:
+            raise ValueError(
+                f"{keys.segment_advantage} {tuple(advantage.shape)} and {keys.segment_valid} "
+                f"{tuple(valid.shape)} must match the segments {tuple(old_logp.shape)}"
+            )
+        return ActorInputs(actor_in, old_loc, old_scale, old_logp, advantage, valid, basis, positions)
+
+    def actor_loss(self, tensordict: TensorDictBase | ActorInputs, step: int | None = None) -> TensorDict:
         """Objective, trust-region and entropy losses with diagnostics.
 
-        ``step`` (default :attr:`iteration`) is passed to the projection's entropy schedule.
+        ``tensordict``: a batch, or its :meth:`actor_inputs`. ``step`` (default
+        :attr:`iteration`) is passed to the projection's entropy schedule.
         """
-        keys = self.tensor_keys
-        loc, scale_tril = self._distribution_params(tensordict)
+        inputs = tensordict if isinstance(tensordict, ActorInputs) else self.actor_inputs(tensordict)
+        loc, scale_tril = self._distribution_params(inputs.actor_in)
         shared_scale = _shared_rows(scale_tril, loc.ndim - 1)
         if shared_scale is not None:
             scale_tril = shared_scale
-        old_loc, old_scale = self._old_policy(tensordict, shared_scale is not None)
-        old_logp = tensordict.get(keys.old_segment_log_prob, None)
-        if old_logp is None:
-            old_logp = self._old_log_prob(tensordict)
+        old_loc, old_scale = inputs.old_loc, inputs.old_scale_tril(shared_scale is not None)
         step = int(self.iteration) if step is None else step
         proj = self.projection(loc, scale_tril, old_loc, old_scale, step=step)
-        logp = self.segment_log_prob(tensordict, proj.loc, proj.scale_tril)
-        advantage = require(tensordict, keys.segment_advantage, "the value estimator")
-        valid = require(tensordict, keys.segment_valid, "the value estimator").to(torch.bool)
-        if advantage.shape != logp.shape or valid.shape != logp.shape:
-            raise ValueError(
-                f"{keys.segment_advantage} {tuple(advantage.shape)} and {keys.segment_valid} "
-                f"{tuple(valid.shape)} must match the segments {tuple(logp.shape)}"
-            )
-        log_ratio = logp - old_logp
+        logp = self._log_prob(inputs.segments, inputs.positions, proj.loc, proj.scale_tril)
+        advantage, valid = inputs.advantage, inputs.valid
+        log_ratio = logp - inputs.old_log_prob
         ratio = torch.exp(log_ratio)
         count = valid.sum().clamp_min(1)
         gain = torch.where(valid, ratio * advantage, torch.zeros_like(ratio))
@@ -374,8 +426,14 @@ class TCELoss(LossModule):
         """Masked MSE of the step values against the value targets."""
         keys = self.tensor_keys
         targets = require(tensordict, keys.value_target, "the value estimator")
-        valid = require(tensordict, keys.valid, "the episodic env").to(targets.dtype)
+        valid = require(tensordict, keys.valid, "the episodic env")
         values = self.value_estimator.step_values(tensordict)[..., :-1, :]
+        return self.critic_loss_from_values(values, targets, valid)
+
+    def critic_loss_from_values(self, values: torch.Tensor, targets: torch.Tensor,
+                                valid: torch.Tensor) -> TensorDict:
+        """:meth:`critic_loss` from the step values ``[*, T, 1]`` of the states before each step."""
+        valid = valid.to(targets.dtype)
         err = (values - targets).squeeze(-1) ** 2
         loss = (err * valid).sum() / valid.sum().clamp_min(1.0)
         return TensorDict({"loss_critic": self.critic_coef * loss}, batch_size=[])

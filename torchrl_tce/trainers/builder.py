@@ -15,6 +15,7 @@ from torchrl.modules import MLP, ProbabilisticActor
 from torchrl_tce.envs import make_env
 from torchrl_tce.layout import require, state_mask
 from torchrl_tce.modules import ProDMP
+from torchrl_tce.modules.init import orthogonal_init_
 from torchrl_tce.modules.normalization import RunningNorm
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
 from torchrl_tce.objectives import TCELoss
@@ -24,7 +25,7 @@ from torchrl_tce.projections import (
     gaussian_entropy,
     make_projection,
 )
-from torchrl_tce.trainers.config import ACTIVATIONS, RunConfig
+from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig
 from torchrl_tce.transforms import SegmentSampler
 from torchrl_tce.value import SegmentAdvantage
 
@@ -32,6 +33,7 @@ __all__ = ["TCEComponents", "TaskInfo", "make_tce", "task_info"]
 
 STEP_OBS_KEY = ("next", "step_obs")
 STEP_VALUE_KEY = ("next", "step_value")
+CRITIC_OUTPUT_GAIN = 1.0  # of the orthogonal init (critic.init)
 
 
 @dataclass
@@ -70,8 +72,11 @@ class TCEComponents:
         critic: the step critic, reading ``("next", "step_obs")`` through :attr:`obs_norm`
             and writing ``("next", "step_value")``.
         obs_norm: running mean / std of the critic's input (updated by :meth:`prepare`).
+        critic_mlp: the critic's network after :attr:`obs_norm` (``critic`` runs both).
         loss: the :class:`~torchrl_tce.objectives.TCELoss` (with its value estimator).
         sampler: the :class:`~torchrl_tce.transforms.SegmentSampler`.
+        device, dtype: where the learner's modules live and their floating-point dtype
+            (``train.dtype``).
     """
 
     info: TaskInfo
@@ -81,13 +86,22 @@ class TCEComponents:
     policy: TensorDictSequential
     critic: TensorDictModule
     obs_norm: RunningNorm
+    critic_mlp: nn.Module
     loss: TCELoss
     sampler: SegmentSampler
+    device: torch.device
+    dtype: torch.dtype
 
     @property
     def estimator(self) -> SegmentAdvantage:
         """The loss's :class:`~torchrl_tce.value.SegmentAdvantage`."""
         return self.loss.value_estimator
+
+    def to_learner(self, batch: TensorDictBase) -> TensorDictBase:
+        """A collected batch on the learner's device, its floating-point entries in its dtype."""
+        batch = batch.to(self.device)
+        dtype = self.dtype
+        return batch.apply(lambda x: x.to(dtype) if x.is_floating_point() and x.dtype != dtype else x)
 
     def update_obs_norm(self, batch: TensorDictBase) -> None:
         """Merges the batch's reached per-step states into the critic's input statistics."""
@@ -133,8 +147,9 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     Args:
         cfg: a run config (:func:`~torchrl_tce.trainers.load_config`).
         env: an episodic env of the task, read for its sizes; built from ``cfg.env`` if omitted.
-        device: where the learner's modules live (default ``cfg.device``); collection policies
-            for CPU workers are copies (``copy.deepcopy(components.policy).cpu()``).
+        device: where the learner's modules live (default ``cfg.device``), in the dtype
+            ``cfg.train.dtype``; collection policies for CPU workers are float32 copies
+            (``copy.deepcopy(components.policy).to("cpu", torch.float32)``).
 
     Example:
         >>> from torchrl_tce.trainers import load_config, make_tce
@@ -152,7 +167,7 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
         basis_bandwidth_factor=mp.basis_bandwidth_factor, num_basis_outside=mp.num_basis_outside,
         weights_scale=mp.weights_scale, goal_scale=mp.goal_scale,
         auto_scale_basis=mp.auto_scale_basis, relative_goal=mp.relative_goal,
-        disable_goal=mp.disable_goal, dt=info.dt,
+        disable_goal=mp.disable_goal, dt=info.dt, dtype=DTYPES[cfg.train.dtype],
     )
     if prodmp.max_time < info.num_steps * info.dt:
         raise ValueError(
@@ -162,22 +177,25 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     pc, cc = cfg.policy, cfg.critic
     policy_net = GaussianMPPolicyNet(
         info.context_dim, prodmp.num_params, hidden=pc.hidden, activation=ACTIVATIONS[pc.activation],
-        contextual_cov=pc.contextual_cov, init_std=pc.init_std, min_std=pc.min_std,
+        contextual_cov=pc.contextual_cov, init_std=pc.init_std, min_std=pc.min_std, init=pc.init,
     )
     actor, policy = make_mp_actor(policy_net, prodmp, info.num_steps)
     obs_norm = RunningNorm(info.state_dim)
-    critic_net = nn.Sequential(
-        obs_norm,
-        MLP(in_features=info.state_dim, out_features=1, num_cells=list(cc.hidden),
-            activation_class=ACTIVATIONS[cc.activation]),
-    )
-    critic = TensorDictModule(critic_net, in_keys=[STEP_OBS_KEY], out_keys=[STEP_VALUE_KEY])
+    critic_mlp = MLP(in_features=info.state_dim, out_features=1, num_cells=list(cc.hidden),
+                     activation_class=ACTIVATIONS[cc.activation])
+    if cc.init == "orthogonal":
+        orthogonal_init_(critic_mlp, output_gain=CRITIC_OUTPUT_GAIN)
+    critic = TensorDictModule(nn.Sequential(obs_norm, critic_mlp), in_keys=[STEP_OBS_KEY],
+                              out_keys=[STEP_VALUE_KEY])
     loss = TCELoss(actor, critic, prodmp, _projection(cfg, prodmp.num_params, num_iterations(cfg, info)),
                    entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg)
     ac = cfg.advantage
     loss.make_value_estimator(gamma=ac.gamma, lmbda=ac.lmbda, mode=ac.mode, normalize=ac.normalize)
     sampler = SegmentSampler(info.num_steps, cfg.segments.num_boundaries, mode=cfg.segments.mode,
                              seed=cfg.seed)
-    loss.to(torch.device(device if device is not None else cfg.device))
+    device = torch.device(device if device is not None else cfg.device)
+    dtype = DTYPES[cfg.train.dtype]
+    loss.to(device=device, dtype=dtype)  # the running statistics stay float64 (RunningNorm)
     return TCEComponents(info=info, prodmp=prodmp, policy_net=policy_net, actor=actor, policy=policy,
-                         critic=critic, obs_norm=obs_norm, loss=loss, sampler=sampler)
+                         critic=critic, obs_norm=obs_norm, critic_mlp=critic_mlp, loss=loss,
+                         sampler=sampler, device=device, dtype=dtype)

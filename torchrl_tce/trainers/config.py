@@ -42,8 +42,13 @@ class PolicyConfig:
     init_std: float = 1.0
     min_std: float = 1e-5
     lr: float = 3e-4
+    weight_decay: float = 0.0  # Adam's weight_decay
     epochs: int = 50
     minibatches: int = 1
+    # weights at the start: "default" (PyTorch's Linear init; the mean head U(-1e-3, 1e-3)) or
+    # "orthogonal" (gain sqrt(2) on the hidden layers, 0.01 on the mean head); zero biases in
+    # both. The covariance always starts at init_std (softplus diagonal + min_std).
+    init: str = "default"
 
 
 @dataclass
@@ -51,8 +56,12 @@ class CriticConfig:
     hidden: list[int] = field(default_factory=lambda: [256, 256])
     activation: str = "tanh"
     lr: float = 1e-3
+    weight_decay: float = 0.0  # Adam's weight_decay
     epochs: int = 50
     minibatches: int = 1
+    # "default" (PyTorch's Linear init) or "orthogonal" (gain sqrt(2) on the hidden layers,
+    # 1 on the output layer, zero biases)
+    init: str = "default"
 
 
 @dataclass
@@ -92,8 +101,14 @@ class TrainConfig:
     episodes_per_iter: int = 16
     entropy_coef: float = 0.0
     segment_reg: float = 1e-4
+    # learning rates decay linearly from 1 to lr_final_factor over lr_schedule_iters iterations
+    # (null: the run's iterations) and stay there
     lr_final_factor: float = 0.01
+    lr_schedule_iters: int | None = None
     max_grad_norm: float | None = None
+    # the learner's networks, projection and losses ("float32" or "float64"); collected batches
+    # are cast on arrival, collection and evaluation always run a float32 copy of the policy
+    dtype: str = "float32"
 
 
 @dataclass
@@ -134,7 +149,10 @@ class RunConfig:
 
 ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
     "tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU, "silu": torch.nn.SiLU,
+    "leaky_relu": torch.nn.LeakyReLU,  # negative slope 0.01, as torch.nn.functional.leaky_relu
 }
+DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "float64": torch.float64}
+INITS = ("default", "orthogonal")
 ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 
@@ -157,12 +175,17 @@ def validate(cfg: RunConfig) -> RunConfig:
     _require(cfg.train.episodes_per_iter % workers == 0, "train.episodes_per_iter",
              f"must be a multiple of env.num_workers={cfg.env.num_workers}")
     _require(0 < cfg.train.lr_final_factor <= 1, "train.lr_final_factor", "must be in (0, 1]")
+    _require(cfg.train.lr_schedule_iters is None or cfg.train.lr_schedule_iters >= 1,
+             "train.lr_schedule_iters", "must be >= 1 or null (null = the run's iterations)")
+    _require(cfg.train.dtype in DTYPES, "train.dtype", f"must be one of {sorted(DTYPES)}")
     _require(cfg.train.entropy_coef >= 0, "train.entropy_coef", "must be >= 0")
     _require(cfg.train.segment_reg >= 0, "train.segment_reg", "must be >= 0")
     _require(cfg.train.max_grad_norm is None or cfg.train.max_grad_norm > 0, "train.max_grad_norm",
              "must be > 0 or null")
     for name, net in (("policy", cfg.policy), ("critic", cfg.critic)):
         _require(net.lr > 0, f"{name}.lr", "must be > 0")
+        _require(net.weight_decay >= 0, f"{name}.weight_decay", "must be >= 0")
+        _require(net.init in INITS, f"{name}.init", f"must be one of {INITS}")
         _require(net.epochs >= 0, f"{name}.epochs", "must be >= 0")
         _require(net.minibatches >= 1, f"{name}.minibatches", "must be >= 1")
         _require(len(net.hidden) > 0 and all(h > 0 for h in net.hidden), f"{name}.hidden",

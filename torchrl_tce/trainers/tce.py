@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import functools
@@ -14,7 +15,7 @@ from typing import Any
 
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -23,10 +24,12 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_tce.envs import drop_reset_copies, make_env
-from torchrl_tce.trainers.builder import make_tce, num_iterations
+from torchrl_tce.layout import require
+from torchrl_tce.trainers.builder import STEP_OBS_KEY, make_tce, num_iterations
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic, write_text_atomic
 from torchrl_tce.trainers.config import RunConfig, to_dict
 from torchrl_tce.trainers.plotting import plot_learning_curve
+from torchrl_tce.trainers.reference_update import reference_update
 
 HISTORY_FIELDS = [
     "iteration", "env_steps", "train_success", "train_return", "eval_success", "eval_return",
@@ -34,14 +37,39 @@ HISTORY_FIELDS = [
     "ratio_mean", "kl_mean_before", "kl_cov_before", "frac_mean_projected", "frac_cov_projected",
     "segments_valid", "policy_lr",
 ]
+POLICY_STATS = ("loss_objective", "loss_trust_region", "entropy", "ratio_mean", "kl_mean_before",
+                "kl_cov_before", "frac_mean_projected", "frac_cov_projected", "segments_valid")
+#: the envs' dtype: collection and evaluation run a policy copy in it (train.dtype: the learner's)
+COLLECT_DTYPE = torch.float32
+
+
+def linear_lr_factor(iteration: int, final: float, horizon: int) -> float:
+    """Learning-rate factor after ``iteration`` updates: 1 -> ``final`` over ``horizon``, then flat."""
+    return 1.0 - (1.0 - final) * min(iteration, horizon) / horizon
+
+
+@contextlib.contextmanager
+def torch_threads(num_threads: int):
+    """Runs the block with ``num_threads`` intra-op threads and restores the count found."""
+    previous = torch.get_num_threads()
+    if num_threads != previous:
+        torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != previous:
+            torch.set_num_threads(previous)
 
 
 class TCETrainer:
     """Builds every component of a TCE run from a :class:`RunConfig` (:func:`make_tce`) and trains it.
 
     Collection runs on CPU (``env.num_workers`` worker processes, or in-process for 0) with a
-    CPU copy of the policy; the updates run on ``cfg.device``, with minibatches drawn from a
-    TorchRL replay buffer without replacement, and the copy is synchronised after every update.
+    float32 CPU copy of the policy; the updates run on ``cfg.device`` in ``cfg.train.dtype``,
+    with minibatches drawn without replacement by a TorchRL replay buffer's sampler, and the copy
+    is synchronised after every update. The update uses every thread torch had before the
+    collector started (a ``MultiSyncCollector`` keeps cores minus workers for this process; its
+    workers wait during the update) and gives them back for collection.
 
     Outputs under ``cfg.log.out_dir``: ``checkpoint.pt`` (atomic, every
     ``checkpoint_every_iters`` iterations and at the end), ``history.csv``, ``config.yaml``,
@@ -53,6 +81,11 @@ class TCETrainer:
     torch generator are seeded; docs/design.md §7).
     """
 
+    #: True: :meth:`update` runs the reference loop (``trainers/reference_update.py``: replay
+    #: buffers holding the data, the loss's tensordict entry points for every minibatch), which
+    #: computes the same as the default path, slower; kept for the tests and benchmarks.
+    reference_update: bool = False
+
     def __init__(self, cfg: RunConfig) -> None:
         self.cfg = cfg
         self.out_dir = Path(cfg.log.out_dir)
@@ -63,14 +96,17 @@ class TCETrainer:
         tce = self.tce
         self.info, self.prodmp, self.policy_net = tce.info, tce.prodmp, tce.policy_net
         self.critic, self.obs_norm, self.loss, self.sampler = tce.critic, tce.obs_norm, tce.loss, tce.sampler
-        # the collectors' (and the evaluation's) policy: a CPU copy synchronised after updates
-        self.collect_policy = copy.deepcopy(tce.policy).cpu()
+        # the collectors' (and the evaluation's) policy: a copy synchronised after updates
+        self.collect_policy = copy.deepcopy(tce.policy).to(device="cpu", dtype=COLLECT_DTYPE)
         self.steps_per_iter = cfg.train.episodes_per_iter * self.info.num_steps
         self.num_iters = num_iterations(cfg, self.info)
-        final = cfg.train.lr_final_factor
-        decay = lambda i: 1.0 - (1.0 - final) * min(i, self.num_iters) / self.num_iters  # noqa: E731
-        self.policy_opt = torch.optim.Adam(self.policy_net.parameters(), lr=cfg.policy.lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic.lr)
+        decay = functools.partial(linear_lr_factor, final=cfg.train.lr_final_factor,
+                                  horizon=cfg.train.lr_schedule_iters or self.num_iters)
+        # foreach: one kernel per op for all tensors (CPU's default loops over them); same numbers
+        self.policy_opt = torch.optim.Adam(self.policy_net.parameters(), lr=cfg.policy.lr,
+                                           weight_decay=cfg.policy.weight_decay, foreach=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic.lr,
+                                           weight_decay=cfg.critic.weight_decay, foreach=True)
         self.policy_sched = torch.optim.lr_scheduler.LambdaLR(self.policy_opt, decay)
         self.critic_sched = torch.optim.lr_scheduler.LambdaLR(self.critic_opt, decay)
         episodes = cfg.train.episodes_per_iter
@@ -176,59 +212,70 @@ class TCETrainer:
         if self.cfg.train.max_grad_norm is not None:
             nn.utils.clip_grad_norm_(params, self.cfg.train.max_grad_norm)
 
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self._clip(params)
+        optimizer.step()
+
+    def _policy_total(self, out: TensorDictBase) -> torch.Tensor:
+        total = out["loss_objective"] + out["loss_trust_region"] + out["loss_entropy"]
+        if not torch.isfinite(total):
+            raise FloatingPointError(
+                f"non-finite policy loss at iteration {self.iteration}: {dict(out.items())}"
+            )
+        return total
+
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Critic epochs, then policy epochs, on a prepared batch (:meth:`TCEComponents.prepare`)."""
-        cfg = self.cfg
         self.loss.iteration.fill_(self.iteration)
-        stats: dict[str, float] = {}
-        self.critic_buffer.empty()
-        self.critic_buffer.extend(batch.select(*self._critic_keys()))
-        critic_params = list(self.critic.parameters())
-        for _ in range(cfg.critic.epochs):
-            for mb in self.critic_buffer:
-                loss = self.loss.critic_loss(mb)["loss_critic"]
-                self.critic_opt.zero_grad(set_to_none=True)
-                loss.backward()
-                self._clip(critic_params)
-                self.critic_opt.step()
-                stats["loss_critic"] = float(loss.detach())
-        self.policy_buffer.empty()
-        self.policy_buffer.extend(batch.select(*self._actor_keys()))
-        policy_params = list(self.policy_net.parameters())
-        out = None
-        for _ in range(cfg.policy.epochs):
-            for mb in self.policy_buffer:
-                out = self.loss.actor_loss(mb)
-                total = out["loss_objective"] + out["loss_trust_region"] + out["loss_entropy"]
-                if not torch.isfinite(total):
-                    raise FloatingPointError(
-                        f"non-finite policy loss at iteration {self.iteration}: {dict(out.items())}"
-                    )
-                self.policy_opt.zero_grad(set_to_none=True)
-                total.backward()
-                self._clip(policy_params)
-                self.policy_opt.step()
-        if out is not None:
-            for key in ("loss_objective", "loss_trust_region", "entropy", "ratio_mean",
-                        "kl_mean_before", "kl_cov_before", "frac_mean_projected",
-                        "frac_cov_projected", "segments_valid"):
-                if key in out.keys():
-                    stats[key] = float(out[key].detach())
+        if self.reference_update:
+            stats = reference_update(self, batch)
+        else:
+            stats = {**self._critic_epochs(batch), **self._policy_epochs(batch)}
         self.policy_sched.step()
         self.critic_sched.step()
         return stats
 
-    def _actor_keys(self) -> list:
-        """What the policy epochs read (the per-step data stay out of their buffer)."""
-        keys = self.loss.tensor_keys
-        return [*self.loss.actor_network.in_keys, keys.loc, keys.scale_tril, keys.action,
-                keys.init_time, keys.init_pos, keys.init_vel, keys.segment_index,
-                keys.segment_advantage, keys.segment_valid, keys.old_segment_log_prob]
+    def _minibatches(self, buffer: TensorDictReplayBuffer, epochs: int, size: int):
+        """Episode indices of the minibatches of ``epochs`` passes over a batch of ``size``,
+        reshuffled every pass by the buffer's sampler (which stores only the indices)."""
+        buffer.empty()
+        buffer.extend(TensorDict({"episode": torch.arange(size, device=self.device)}, [size]))
+        for _ in range(epochs):
+            for minibatch in buffer:
+                yield minibatch["episode"]
 
-    def _critic_keys(self) -> list:
-        """What the critic epochs read."""
+    def _critic_epochs(self, batch: TensorDictBase) -> dict[str, float]:
+        """The critic's loss on every minibatch, its input normalised once (it is fixed here)."""
         keys = self.loss.tensor_keys
-        return [*self.critic.in_keys, keys.value_target, keys.valid]
+        with torch.no_grad():
+            states = self.tce.obs_norm(require(batch, STEP_OBS_KEY, "the episodic env"))
+        targets = require(batch, keys.value_target, "the value estimator")
+        valid = require(batch, keys.valid, "the episodic env")
+        params = list(self.critic.parameters())
+        loss = None
+        for index in self._minibatches(self.critic_buffer, self.cfg.critic.epochs, batch.shape[0]):
+            values = self.tce.critic_mlp(states[index])[..., :-1, :]
+            loss = self.loss.critic_loss_from_values(values, targets[index], valid[index])["loss_critic"]
+            self._step(self.critic_opt, loss, params)
+        return {} if loss is None else {"loss_critic": float(loss.detach())}
+
+    def _policy_epochs(self, batch: TensorDictBase) -> dict[str, float]:
+        """The policy's loss on every minibatch of the batch's :meth:`TCELoss.actor_inputs`."""
+        inputs = self.loss.actor_inputs(batch)
+        params = list(self.policy_net.parameters())
+        out = None
+        for index in self._minibatches(self.policy_buffer, self.cfg.policy.epochs, batch.shape[0]):
+            out = self.loss.actor_loss(inputs.select(index))
+            self._step(self.policy_opt, self._policy_total(out), params)
+        return self._policy_stats(out)
+
+    @staticmethod
+    def _policy_stats(out: TensorDictBase | None) -> dict[str, float]:
+        if out is None:
+            return {}
+        return {key: float(out[key].detach()) for key in POLICY_STATS if key in out.keys()}
 
     @torch.no_grad()
     def evaluate(self, episodes: int | None = None, seed: int | None = None) -> tuple[float, float]:
@@ -279,6 +326,7 @@ class TCETrainer:
 
         bar = tqdm(total=self.num_iters * self.steps_per_iter, initial=self.env_steps, unit="step",
                    disable=not cfg.log.progress_bar, dynamic_ncols=True)
+        learner_threads = torch.get_num_threads()  # before the collector takes its share
         collector = self._make_collector()
         try:
             start = time.perf_counter()
@@ -286,8 +334,9 @@ class TCETrainer:
                 collect_s = time.perf_counter() - start
                 batch = batch.reshape(-1)
                 tick = time.perf_counter()
-                stats = self.update(self.tce.prepare(batch.to(self.device)))
-                self._sync_collect_policy(collector)
+                with torch_threads(learner_threads):
+                    stats = self.update(self.tce.prepare(self.tce.to_learner(batch)))
+                    self._sync_collect_policy(collector)
                 update_s = time.perf_counter() - tick
                 self.iteration += 1
                 self.env_steps += batch.shape[0] * self.info.num_steps

@@ -40,6 +40,36 @@ class LinearMap(NamedTuple):
         return full, self.offset.transpose(-1, -2).flatten(-2, -1)
 
 
+class SegmentBasis(NamedTuple):
+    """What :meth:`ProDMP.segment_distribution` needs besides the Gaussian (:meth:`ProDMP.segment_basis`).
+
+    ``lmap``: the linear map at the ``R`` distinct boundary times (``K + 1`` for consecutive
+    segments, else ``2 K``); ``pair`` ``[*, R, G, 2]``: the basis at each row and at the other
+    boundary of its segment; ``block_index``: the DoF-major layout of a segment's ``[2D, 2D]``
+    covariance. The basis has no batch dims when the batch shares the segment times; the
+    offset always has them.
+    """
+
+    lmap: LinearMap
+    pair: torch.Tensor
+    contiguous: bool
+    block_index: torch.Tensor
+
+    def boundary_slices(self) -> tuple[slice, slice]:
+        """Rows of the segments' start and end times."""
+        if self.contiguous:
+            return slice(0, -1), slice(1, None)
+        return slice(0, None, 2), slice(1, None, 2)
+
+    def select(self, index: torch.Tensor) -> SegmentBasis:
+        """The basis of the episodes ``index`` of a batch with one batch dimension."""
+        per_episode = self.lmap.basis.ndim > 2
+        basis = self.lmap.basis[index] if per_episode else self.lmap.basis
+        pair = self.pair[index] if per_episode else self.pair
+        return SegmentBasis(LinearMap(basis, self.lmap.offset[index]), pair, self.contiguous,
+                            self.block_index)
+
+
 class ProDMP(nn.Module):
     """ProDMP: the closed-form solution of a critically damped DMP with an RBF forcing term.
 
@@ -399,20 +429,31 @@ class ProDMP(nn.Module):
             MultivariateNormal with batch ``[*, K]`` and event ``2 D`` (DoF-major: use
             ``ProDMP.flatten_dof_major(positions)`` on sampled positions ``[*, K, 2, D]``).
         """
+        basis = self.segment_basis(segment_times, init_time, init_pos, init_vel)
+        return self.segment_distribution_from(basis, loc, scale_tril, reg)
+
+    def segment_basis(
+        self,
+        segment_times: torch.Tensor,
+        init_time: torch.Tensor,
+        init_pos: torch.Tensor,
+        init_vel: torch.Tensor,
+    ) -> SegmentBasis:
+        """The part of :meth:`segment_distribution` that does not depend on the Gaussian.
+
+        Computed once, it serves any number of Gaussians over the same segments
+        (:meth:`segment_distribution_from`), e.g. the policy epochs of one iteration.
+        """
         if segment_times.ndim < 2 or segment_times.shape[-1] != 2:
             raise ValueError(f"segment_times must have shape [*, K, 2], got {tuple(segment_times.shape)}")
-        if self.validate_args:
-            self._check_gaussian(loc, scale_tril, reg)
         num_segments = segment_times.shape[-2]
         contiguous = num_segments > 1 and torch.equal(
             segment_times[..., 1:, 0], segment_times[..., :-1, 1]
         )
         if contiguous:  # consecutive segments share boundaries: K + 1 distinct times
             rows = torch.cat([segment_times[..., 0], segment_times[..., -1:, 1]], dim=-1)
-            start, end = slice(0, -1), slice(1, None)
         else:
             rows = segment_times.flatten(-2, -1)
-            start, end = slice(0, None, 2), slice(1, None, 2)
         lmap = self.linear_map(rows, init_time, init_pos, init_vel)
         h = lmap.basis  # [*, R, G]
         # h at the other boundary of the segment that starts (or ends) at each row
@@ -420,7 +461,18 @@ class ProDMP(nn.Module):
             h_partner = h.roll(-1, dims=-2)
         else:
             h_partner = h.unflatten(-2, (num_segments, 2)).flip(-2).flatten(-3, -2)
-        values = lmap.apply(loc)  # [*, R, D]
+        return SegmentBasis(lmap, torch.stack([h, h_partner], dim=-1), contiguous,
+                            self._segment_block_index(h.device))
+
+    def segment_distribution_from(
+        self, basis: SegmentBasis, loc: torch.Tensor, scale_tril: torch.Tensor, reg: float = 1e-4
+    ) -> MultivariateNormal:
+        """:meth:`segment_distribution` from a precomputed :meth:`segment_basis`."""
+        if self.validate_args:
+            self._check_gaussian(loc, scale_tril, reg)
+        start, end = basis.boundary_slices()
+        h = basis.lmap.basis
+        values = basis.lmap.apply(loc)  # [*, R, D]
         mean = torch.stack([values[..., start, :], values[..., end, :]], dim=-2)  # [*, K, 2, D]
 
         # cov((t, d), (t', e)) = h(t)^T Sigma_de h(t') with Sigma = L L^T, regrouped so that one
@@ -430,14 +482,14 @@ class ProDMP(nn.Module):
         sigma = sigma.unflatten(-1, (num_dof, per_dof)).unflatten(-3, (num_dof, per_dof))
         sigma = sigma.movedim(-3, -4).flatten(-3, -1)  # [*, G, D*D*G]
         u = (h @ sigma).unflatten(-1, (num_dof * num_dof, per_dof))  # [*, R, D*D, G]
-        both = u @ torch.stack([h, h_partner], dim=-1)  # [*, R, D*D, 2]: same row, partner row
+        both = u @ basis.pair  # [*, R, D*D, 2]: same row, partner row
         both = both.unflatten(-2, (num_dof, num_dof))
         same, c_ab = both[..., 0], both[..., start, :, :, 1]
         blocks = torch.stack(  # [*, K, 4, D, D]: blocks (m, n) = (0,0), (0,1), (1,0), (1,1)
             [same[..., start, :, :], c_ab, c_ab.transpose(-1, -2), same[..., end, :, :]], dim=-3
         )
-        index = self._segment_block_index(blocks.device)
-        cov = blocks.flatten(-3, -1)[..., index].unflatten(-1, (2 * num_dof, 2 * num_dof))
+        cov = blocks.flatten(-3, -1)[..., basis.block_index]
+        cov = cov.unflatten(-1, (2 * num_dof, 2 * num_dof))
         return self._gaussian(self.flatten_dof_major(mean), cov, reg)
 
     def _segment_block_index(self, device: torch.device) -> torch.Tensor:
@@ -459,10 +511,9 @@ class ProDMP(nn.Module):
                 "the trajectory covariance is not positive definite; use reg > 0 or a "
                 "non-degenerate scale_tril"
             )
-        batch = torch.broadcast_shapes(mean.shape[:-1], chol.shape[:-2])
-        return MultivariateNormal(
-            mean.expand(*batch, -1), scale_tril=chol.expand(*batch, -1, -1), validate_args=False
-        )
+        # the factor is left unexpanded (e.g. [K, 2D, 2D] shared by the batch): log_prob then
+        # solves once per factor with every episode as a right-hand side
+        return MultivariateNormal(mean, scale_tril=chol, validate_args=False)
 
     @staticmethod
     def flatten_dof_major(values: torch.Tensor) -> torch.Tensor:

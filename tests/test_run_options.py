@@ -1,0 +1,140 @@
+"""Run options of the official hyperparameters: learner dtype, weight decay, the LR horizon, the
+orthogonal initialisation, leaky ReLU."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
+from torchrl_tce.trainers.tce import linear_lr_factor
+
+POINT_MASS = "configs/tce_point_mass.yaml"
+QUIET = ("log.progress_bar=false", "log.logger=none", "eval.final_episodes=0")
+
+
+def config(tmp_path, *overrides):
+    return load_config(POINT_MASS, [f"log.out_dir={tmp_path}", *QUIET, *overrides])
+
+
+def test_float64_learner(tmp_path):
+    """Networks, ProDMP, losses and statistics in float64; collection with a float32 copy that
+    the learner's weights reach after every update."""
+    cfg = config(tmp_path, "train.dtype=float64", "train.total_env_steps=3200", "policy.epochs=2",
+                 "critic.epochs=2", "eval.every_iters=2", "eval.episodes=2")
+    trainer = TCETrainer(cfg)
+    for module in (trainer.policy_net, trainer.critic, trainer.prodmp):
+        floating = [t for t in [*module.parameters(), *module.buffers()] if t.is_floating_point()]
+        assert floating and all(t.dtype == torch.float64 for t in floating)
+    assert all(p.dtype == torch.float32 for p in trainer.collect_policy.parameters())
+    history = trainer.train()
+    assert len(history) == 2 and all(math.isfinite(row["loss_objective"]) for row in history)
+    assert history[1]["eval_return"] is not None
+    learner = trainer.policy.state_dict()
+    for key, value in trainer.collect_policy.state_dict().items():
+        assert value.dtype == (torch.float32 if value.is_floating_point() else learner[key].dtype)
+        torch.testing.assert_close(value, learner[key].to(value.dtype))
+
+    collector = trainer._make_collector()
+    try:
+        raw = next(iter(collector)).reshape(-1)
+    finally:
+        collector.shutdown()
+    batch = trainer.tce.prepare(trainer.tce.to_learner(raw))
+    assert batch["loc"].dtype == batch["next", "step_value"].dtype == torch.float64
+    assert batch["next", "step", "valid"].dtype == torch.bool  # only floating entries are cast
+    out = trainer.loss.actor_loss(batch)
+    assert out["loss_objective"].dtype == out["loss_trust_region"].dtype == torch.float64
+    assert trainer.loss.critic_loss(batch)["loss_critic"].dtype == torch.float64
+
+
+def test_float32_is_the_default(tmp_path):
+    trainer = TCETrainer(config(tmp_path))
+    assert trainer.prodmp.table.dtype == next(trainer.critic.parameters()).dtype == torch.float32
+    assert trainer.tce.obs_norm.mean.dtype == torch.float64  # running statistics stay float64
+
+
+def test_weight_decay_reaches_the_optimizers(tmp_path):
+    trainer = TCETrainer(config(tmp_path, "policy.weight_decay=0.01", "critic.weight_decay=0.002"))
+    assert trainer.policy_opt.param_groups[0]["weight_decay"] == 0.01
+    assert trainer.critic_opt.param_groups[0]["weight_decay"] == 0.002
+    assert TCETrainer(config(tmp_path)).policy_opt.param_groups[0]["weight_decay"] == 0.0
+
+
+@pytest.mark.parametrize("horizon", [None, 4, 1000])
+def test_learning_rates_decay_linearly_over_the_horizon(tmp_path, horizon):
+    cfg = config(tmp_path, "train.lr_final_factor=0.01", "train.total_env_steps=16000",
+                 "policy.lr=1e-3", "critic.lr=2e-3",
+                 *([] if horizon is None else [f"train.lr_schedule_iters={horizon}"]))
+    trainer = TCETrainer(cfg)
+    assert trainer.num_iters == 10
+    expected_horizon = horizon or trainer.num_iters
+    trainer.policy_opt.step()  # no gradients: no change (keeps the scheduler's order check quiet)
+    trainer.critic_opt.step()
+    for n in range(1, 13):
+        trainer.policy_sched.step()
+        trainer.critic_sched.step()
+        factor = 1.0 - 0.99 * min(n, expected_horizon) / expected_horizon
+        assert trainer.policy_opt.param_groups[0]["lr"] == pytest.approx(1e-3 * factor)
+        assert trainer.critic_opt.param_groups[0]["lr"] == pytest.approx(2e-3 * factor)
+    assert linear_lr_factor(5, 0.01, 10) == pytest.approx(1 - 0.99 * 0.5)
+
+
+def test_the_trainer_logs_the_decayed_rate(tmp_path):
+    cfg = config(tmp_path, "train.total_env_steps=3200", "train.lr_schedule_iters=10",
+                 "train.lr_final_factor=0.5", "policy.epochs=1", "critic.epochs=1",
+                 "eval.every_iters=0")
+    history = TCETrainer(cfg).train()
+    assert [row["policy_lr"] for row in history] == pytest.approx(
+        [cfg.policy.lr * (1 - 0.5 * n / 10) for n in (1, 2)])
+
+
+def _orthogonal(weight: torch.Tensor, gain: float) -> bool:
+    rows, cols = weight.shape
+    gram = weight @ weight.T if rows <= cols else weight.T @ weight
+    return bool(torch.allclose(gram, gain**2 * torch.eye(min(rows, cols)), atol=1e-5))
+
+
+def test_orthogonal_initialisation(tmp_path):
+    cfg = config(tmp_path, "policy.init=orthogonal", "critic.init=orthogonal",
+                 "policy.activation=leaky_relu", "critic.activation=leaky_relu", "policy.init_std=0.7")
+    trainer = TCETrainer(cfg)
+    net, critic_mlp = trainer.policy_net, trainer.tce.critic_mlp
+    hidden = [m for m in net.body.modules() if isinstance(m, torch.nn.Linear)]
+    critic_layers = [m for m in critic_mlp.modules() if isinstance(m, torch.nn.Linear)]
+    assert len(hidden) == 2 and len(critic_layers) == 3
+    for layer in hidden + critic_layers[:-1]:
+        assert _orthogonal(layer.weight, math.sqrt(2.0))
+    assert _orthogonal(net.mean_head.weight, 0.01)
+    assert _orthogonal(critic_layers[-1].weight, 1.0)
+    for layer in [*hidden, net.mean_head, *critic_layers]:
+        assert not layer.bias.any()
+    assert any(isinstance(m, torch.nn.LeakyReLU) for m in critic_mlp.modules())
+    assert any(isinstance(m, torch.nn.LeakyReLU) for m in net.body.modules())
+    diag = net.shared_scale_tril().diagonal()
+    torch.testing.assert_close(diag, torch.full_like(diag, 0.7))  # softplus(v) + min_std
+
+
+def test_default_initialisation_is_unchanged(tmp_path):
+    net = TCETrainer(config(tmp_path)).policy_net
+    assert float(net.mean_head.weight.detach().abs().max()) <= 1e-3 and not net.mean_head.bias.any()
+    hidden = net.body[0].weight
+    assert not _orthogonal(hidden, math.sqrt(2.0))  # PyTorch's Linear init
+
+
+@pytest.mark.parametrize("override, field", [
+    ("train.dtype=float16", "train.dtype"),
+    ("train.dtype=double", "train.dtype"),
+    ("policy.weight_decay=-0.1", "policy.weight_decay"),
+    ("critic.weight_decay=-1e-3", "critic.weight_decay"),
+    ("train.lr_schedule_iters=0", "train.lr_schedule_iters"),
+    ("train.lr_schedule_iters=-5", "train.lr_schedule_iters"),
+    ("policy.init=xavier", "policy.init"),
+    ("critic.init=kaiming", "critic.init"),
+    ("policy.activation=leakyrelu", "policy.activation"),
+])
+def test_bad_values_name_the_field(tmp_path, override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        config(tmp_path, override)
