@@ -146,5 +146,5 @@ print("iterations now:", [r["iteration"] for r in longer][-3:])
 #
 # ```bash
 # bash scripts/run_main.sh                      # or: python -m torchrl_tce.train --config configs/tce_metaworld_reach.yaml
-# python -m torchrl_tce.train --config configs/tce_box_pushing_dense.yaml env.num_workers=8
+# python -m torchrl_tce.train --config configs/tce_box_pushing_random_init_dense.yaml env.num_workers=8
 # ```

@@ -46,9 +46,26 @@ def mahalanobis_sq(diff: Tensor, old_scale: Tensor, diagonal: bool = False) -> T
     if diagonal:
         return (diff / old_scale).square().sum(-1)
     batch = torch.broadcast_shapes(diff.shape[:-1], old_scale.shape[:-2])
+    shared = _shared_matrix(old_scale)
+    if shared is not None:
+        # one factor for every row (a non-contextual covariance): one solve, many right sides
+        rows = diff.expand(*batch, diff.shape[-1]).reshape(-1, diff.shape[-1])
+        white = torch.linalg.solve_triangular(shared, rows.T, upper=False)
+        return white.square().sum(0).reshape(batch)
     diff = diff.expand(*batch, diff.shape[-1]).unsqueeze(-1)
     white = torch.linalg.solve_triangular(old_scale, diff, upper=False)
     return white.squeeze(-1).square().sum(-1)
+
+
+def _shared_matrix(matrices: Tensor) -> Tensor | None:
+    """The single matrix behind ``matrices`` when it is one matrix or a broadcast (stride-0)
+    view of one, else None."""
+    if matrices.dim() == 2:
+        return matrices
+    if all(stride == 0 or size == 1
+           for stride, size in zip(matrices.stride()[:-2], matrices.shape[:-2])):
+        return matrices[(0,) * (matrices.dim() - 2)]
+    return None
 
 
 def log_det(scale: Tensor, diagonal: bool = False) -> Tensor:
