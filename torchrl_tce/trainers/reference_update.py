@@ -10,15 +10,14 @@ and random numbers), so both give the same parameters; this one is kept for the 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 from tensordict import TensorDictBase
 
-if TYPE_CHECKING:
-    from torchrl_tce.trainers.tce import TCETrainer
+# ``trainer`` below is a ``TCETrainer`` (trainers/tce.py, which imports this module).
 
 
-def _buffers(trainer: TCETrainer):
+def _buffers(trainer: Any):
     if getattr(trainer, "_reference_buffers", None) is None:
         cfg, episodes = trainer.cfg, trainer.cfg.train.episodes_per_iter
         trainer._reference_buffers = (trainer._minibatch_buffer(episodes, cfg.critic.minibatches),
@@ -26,7 +25,7 @@ def _buffers(trainer: TCETrainer):
     return trainer._reference_buffers
 
 
-def reference_update(trainer: TCETrainer, batch: TensorDictBase) -> dict[str, float]:
+def reference_update(trainer: Any, batch: TensorDictBase) -> dict[str, float]:
     """Critic epochs then policy epochs on a prepared batch (the schedulers are not stepped)."""
     cfg, loss_module = trainer.cfg, trainer.loss
     keys = loss_module.tensor_keys
