@@ -1,4 +1,4 @@
-"""Train TCE from a YAML config: ``python -m torchrl_tce.train --config configs/X.yaml [key=value ...]``.
+"""Train TCE (or BBRL, SAC over MP parameters: ``algorithm`` in the config) from a YAML config: ``python -m torchrl_tce.train --config configs/X.yaml [key=value ...]``.
 
 Overrides use dotted keys, e.g. ``train.total_env_steps=200000 env.num_workers=4 seed=3``;
 ``resume=true`` continues the run found in ``log.out_dir``.
@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from torchrl_tce.trainers import ConfigError, TCETrainer, load_config
+from torchrl_tce.trainers import ConfigError, load_config, make_trainer
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    trainer = TCETrainer(cfg)
+    trainer = make_trainer(cfg)
     history = trainer.train()
     if history:
         last = history[-1]

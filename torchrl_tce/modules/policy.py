@@ -28,10 +28,12 @@ def _inverse_softplus(value: float) -> float:
 
 
 class CholeskyHead(nn.Module):
-    """Maps raw values to a Cholesky factor: softplus diagonal + ``min_std``, free lower part."""
+    """Maps raw values to a Cholesky factor: softplus diagonal + ``min_std``, free lower part
+    (no lower part with ``diagonal``: the factor is ``diag(std)``)."""
 
-    def __init__(self, dim: int, min_std: float, init_std: float) -> None:
+    def __init__(self, dim: int, min_std: float, init_std: float, diagonal: bool = False) -> None:
         super().__init__()
+        self.diagonal = bool(diagonal)
         if not min_std >= 0:
             raise ValueError(f"min_std must be >= 0, got {min_std}")
         if not init_std > min_std:
@@ -45,14 +47,27 @@ class CholeskyHead(nn.Module):
 
     @property
     def num_raw(self) -> int:
-        return self.dim * (self.dim + 1) // 2
+        return self.dim if self.diagonal else self.dim * (self.dim + 1) // 2
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
         diag_raw, off = raw[..., : self.dim], raw[..., self.dim :]
+        diag = torch.diag_embed(F.softplus(diag_raw + self.diag_bias) + self.min_std)
+        if self.diagonal:
+            return diag
         scale = raw.new_zeros(*raw.shape[:-1], self.dim, self.dim)
         scale[..., self.rows, self.cols] = off
-        diag = F.softplus(diag_raw + self.diag_bias) + self.min_std
-        return scale + torch.diag_embed(diag)
+        return scale + diag
+
+    def inverse(self, scale_tril: torch.Tensor) -> torch.Tensor:
+        """The raw values whose factor is ``scale_tril`` (diagonal entries must exceed
+        ``min_std``; the upper triangle is ignored)."""
+        diag = scale_tril.diagonal(dim1=-2, dim2=-1) - self.min_std
+        if not bool((diag > 0).all()):
+            raise ValueError(f"the factor's diagonal must exceed min_std={self.min_std}")
+        diag_raw = diag + torch.log(-torch.expm1(-diag)) - self.diag_bias  # inverse softplus
+        if self.diagonal:
+            return diag_raw
+        return torch.cat([diag_raw, scale_tril[..., self.rows, self.cols]], dim=-1)
 
 
 class GaussianMPPolicyNet(nn.Module):
@@ -66,6 +81,8 @@ class GaussianMPPolicyNet(nn.Module):
         contextual_cov: if True, the Cholesky factor is an output of the network (from the
             last hidden layer); otherwise one learned, non-contextual factor shared by all
             contexts (the TCE default), returned expanded to the batch without a copy.
+        diagonal_cov: a diagonal covariance (one std per parameter; "TCE std", "BBRL std")
+            instead of a full one.
         init_std: initial standard deviation of every parameter.
         min_std: lower bound of the diagonal of the Cholesky factor.
         init: ``"default"`` (PyTorch's Linear init for the hidden layers, the mean head
@@ -89,6 +106,7 @@ class GaussianMPPolicyNet(nn.Module):
         init_std: float = 1.0,
         min_std: float = 1e-5,
         init: str = "default",
+        diagonal_cov: bool = False,
     ) -> None:
         super().__init__()
         if init not in ("default", "orthogonal"):
@@ -101,7 +119,8 @@ class GaussianMPPolicyNet(nn.Module):
             raise ValueError(f"hidden must be a non-empty list of positive sizes, got {hidden}")
         self.num_params = int(num_params)
         self.contextual_cov = bool(contextual_cov)
-        self.chol = CholeskyHead(self.num_params, min_std, init_std)
+        self.diagonal_cov = bool(diagonal_cov)
+        self.chol = CholeskyHead(self.num_params, min_std, init_std, diagonal=self.diagonal_cov)
         self.body = MLP(in_features=context_dim, out_features=hidden[-1], num_cells=hidden[:-1],
                         activation_class=activation, activate_last_layer=True)
         self.mean_head = nn.Linear(hidden[-1], self.num_params)
@@ -123,6 +142,17 @@ class GaussianMPPolicyNet(nn.Module):
         if self.contextual_cov:
             raise RuntimeError("the covariance is contextual; call the network on a context")
         return self.chol(self.cov_raw)
+
+    @torch.no_grad()
+    def set_shared_scale_tril(self, scale_tril: torch.Tensor) -> None:
+        """Sets the non-contextual factor to ``scale_tril`` ``[P, P]`` (BBRL's ``set_variance``:
+        the covariance becomes the projected one)."""
+        if self.contextual_cov:
+            raise RuntimeError("the covariance is contextual; it has no shared factor to set")
+        if scale_tril.shape != (self.num_params, self.num_params):
+            raise ValueError(f"scale_tril must be [{self.num_params}, {self.num_params}], "
+                             f"got {tuple(scale_tril.shape)}")
+        self.cov_raw.copy_(self.chol.inverse(scale_tril.to(self.cov_raw)))
 
     def forward(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.body(context)

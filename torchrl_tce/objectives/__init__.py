@@ -1,5 +1,6 @@
 """Loss modules."""
 
+from torchrl_tce.objectives.bbrl import BBRLActorInputs, BBRLLoss
 from torchrl_tce.objectives.tce import ActorInputs, TCELoss
 
-__all__ = ["ActorInputs", "TCELoss"]
+__all__ = ["ActorInputs", "BBRLActorInputs", "BBRLLoss", "TCELoss"]

@@ -16,7 +16,14 @@ from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_tce.layout import batch_scalar, require
 from torchrl_tce.modules.prodmp import ProDMP, SegmentBasis
-from torchrl_tce.projections import BaseProjection, gaussian_entropy
+from torchrl_tce.objectives.projected import (
+    all_rows_equal,
+    distribution_params,
+    project_policy,
+    ratio_gain,
+    shared_rows,
+)
+from torchrl_tce.projections import BaseProjection
 from torchrl_tce.value import SegmentAdvantage
 
 # TorchRL's estimator types map onto the lambda of the step critic targets of SegmentAdvantage
@@ -27,18 +34,6 @@ _ESTIMATOR_LAMBDA = {
     ValueEstimators.TDLambda: None,
     ValueEstimators.GAE: None,
 }
-
-
-def _shared_rows(value: torch.Tensor, batch_ndim: int) -> torch.Tensor | None:
-    """The common row if ``value`` is an expanded (stride-0) copy over its batch dims."""
-    if batch_ndim and all(stride == 0 for stride in value.stride()[:batch_ndim]):
-        return value[(0,) * batch_ndim]
-    return None
-
-
-def _all_rows_equal(value: torch.Tensor) -> bool:
-    flat = value.reshape(value.shape[0], -1)
-    return bool((flat == flat[:1]).all())
 
 
 class ActorInputs(NamedTuple):
@@ -92,7 +87,8 @@ class TCELoss(LossModule):
 
     ``-mean_{n,j valid}[exp(logp~_nj - logp_old_nj) A_nj] - c_H H(pi~) + beta_TR * mean_n[d(pi, sg pi~)]``
 
-    (no ratio clipping; segments after the end of an episode are left out, see
+    (no ratio clipping unless ``clip_epsilon`` is given: the paper's ablation replaces the
+    projection by PPO's clipped ratio, ``projection=make_projection("none")``; segments after the end of an episode are left out, see
     :class:`~torchrl_tce.value.SegmentAdvantage`), and the critic loss is the masked MSE of the
     step values against the value targets.
 
@@ -116,6 +112,12 @@ class TCELoss(LossModule):
         entropy_coef: ``c_H``.
         critic_coef: factor of the critic loss in :meth:`forward`.
         segment_reg: relative regularisation of the segment covariances.
+        clip_epsilon: if given, the objective is PPO's clipped surrogate
+            ``min(r A, clip(r, 1 - eps, 1 + eps) A)`` per segment instead of ``r A``.
+
+    A diagonal projection (``make_projection(..., diagonal=True)``) goes with a diagonal
+    policy (``GaussianMPPolicyNet(..., diagonal_cov=True)``, "TCE std"): the projection then
+    acts on the standard deviations and the covariance stays exactly diagonal.
 
     Attributes:
         iteration: training iteration (int64 buffer) passed to the projection as ``step``;
@@ -194,6 +196,7 @@ class TCELoss(LossModule):
         entropy_coef: float = 0.0,
         critic_coef: float = 1.0,
         segment_reg: float = 1e-4,
+        clip_epsilon: float | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(projection, BaseProjection):
@@ -204,6 +207,10 @@ class TCELoss(LossModule):
                             ("segment_reg", segment_reg)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite float >= 0, got {value}")
+        if clip_epsilon is not None and not (isinstance(clip_epsilon, (int, float))
+                                             and 0 < clip_epsilon < 1):
+            raise ValueError(f"clip_epsilon must be in (0, 1) or None, got {clip_epsilon}")
+        self.clip_epsilon = None if clip_epsilon is None else float(clip_epsilon)
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.prodmp = prodmp
@@ -305,7 +312,7 @@ class TCELoss(LossModule):
         times = init_time[..., None, None] + (index + 1).to(init_time.dtype) * self.prodmp.dt
         # Same segment times for the whole batch: the segment covariances then depend on the
         # episode only through L and are computed once for a shared L.
-        if index.ndim == 3 and _all_rows_equal(index) and _all_rows_equal(init_time[:, None]):
+        if index.ndim == 3 and all_rows_equal(index) and all_rows_equal(init_time[:, None]):
             times, init_time = times[0], init_time[0]
         basis = self.prodmp.segment_basis(times, init_time, init_pos, init_vel)
         return basis, ProDMP.flatten_dof_major(positions)
@@ -324,7 +331,7 @@ class TCELoss(LossModule):
         loc = require(tensordict, self.tensor_keys.loc, "the policy at collection")
         scale_tril = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
         rows = scale_tril.flatten(0, -3) if scale_tril.ndim > 2 else None
-        if rows is not None and _all_rows_equal(rows):
+        if rows is not None and all_rows_equal(rows):
             scale_tril = rows[0]
         return loc, scale_tril
 
@@ -347,14 +354,8 @@ class TCELoss(LossModule):
         return cached
 
     def _distribution_params(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        actor = self.actor_network
-        inputs = tensordict.select(*actor.in_keys, strict=False)
-        for key in actor.in_keys:
-            require(inputs, key, "the episodic env (the actor's in_keys)")
-        get_params = getattr(actor, "get_dist_params", None)
-        out = get_params(inputs) if callable(get_params) else actor(inputs)
         keys = self.tensor_keys
-        return require(out, keys.loc, "the actor network"), require(out, keys.scale_tril, "the actor network")
+        return distribution_params(self.actor_network, tensordict, keys.loc, keys.scale_tril)
 
     def actor_inputs(self, tensordict: TensorDictBase) -> ActorInputs:
         """Everything :meth:`actor_loss` reads from ``tensordict`` that does not depend on the
@@ -387,21 +388,21 @@ class TCELoss(LossModule):
         """
         inputs = tensordict if isinstance(tensordict, ActorInputs) else self.actor_inputs(tensordict)
         loc, scale_tril = self._distribution_params(inputs.actor_in)
-        shared_scale = _shared_rows(scale_tril, loc.ndim - 1)
+        shared_scale = shared_rows(scale_tril, loc.ndim - 1)
         if shared_scale is not None:
             scale_tril = shared_scale
         old_loc, old_scale = inputs.old_loc, inputs.old_scale_tril(shared_scale is not None)
         step = int(self.iteration) if step is None else step
-        proj = self.projection(loc, scale_tril, old_loc, old_scale, step=step)
+        proj = project_policy(self.projection, loc, scale_tril, old_loc, old_scale, step=step)
         logp = self._log_prob(inputs.segments, inputs.positions, proj.loc, proj.scale_tril)
         advantage, valid = inputs.advantage, inputs.valid
         log_ratio = logp - inputs.old_log_prob
         ratio = torch.exp(log_ratio)
         count = valid.sum().clamp_min(1)
-        gain = torch.where(valid, ratio * advantage, torch.zeros_like(ratio))
+        gain = torch.where(valid, ratio_gain(ratio, advantage, self.clip_epsilon), torch.zeros_like(ratio))
         loss_objective = -gain.sum() / count
-        loss_trust_region = self.projection.trust_region_loss(loc, scale_tril, proj.loc, proj.scale_tril)
-        entropy = gaussian_entropy(proj.scale_tril)
+        loss_trust_region = proj.trust_region_loss
+        entropy = proj.entropy
         with torch.no_grad():
             valid_ratio = ratio[valid]
             result = TensorDict(

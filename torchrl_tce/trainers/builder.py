@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ProbabilisticActor
+from torchrl.objectives import LossModule
 
 from torchrl_tce.envs import make_env
 from torchrl_tce.layout import require, state_mask
@@ -29,7 +30,7 @@ from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig
 from torchrl_tce.transforms import SegmentSampler
 from torchrl_tce.value import SegmentAdvantage
 
-__all__ = ["TCEComponents", "TaskInfo", "make_tce", "task_info"]
+__all__ = ["EpisodicComponents", "TCEComponents", "TaskInfo", "make_tce", "task_info"]
 
 STEP_OBS_KEY = ("next", "step_obs")
 STEP_VALUE_KEY = ("next", "step_value")
@@ -60,8 +61,9 @@ def task_info(env: EnvBase) -> TaskInfo:
 
 
 @dataclass
-class TCEComponents:
-    """The TCE pieces of a run, wired together (see :func:`make_tce`).
+class EpisodicComponents:
+    """What every episodic algorithm's components have (TCE: :class:`TCEComponents`, BBRL:
+    :class:`~torchrl_tce.trainers.builder_bbrl.BBRLComponents`) and the trainer uses.
 
     Attributes:
         info: the task's time step, horizon and sizes.
@@ -69,12 +71,8 @@ class TCEComponents:
         policy_net: context -> ``(loc, scale_tril)``.
         actor: the ``ProbabilisticActor`` sampling the ProDMP parameters.
         policy: actor followed by the ProDMP: what a collector runs.
-        critic: the step critic, reading ``("next", "step_obs")`` through :attr:`obs_norm`
-            and writing ``("next", "step_value")``.
-        obs_norm: running mean / std of the critic's input (updated by :meth:`prepare`).
-        critic_mlp: the critic's network after :attr:`obs_norm` (``critic`` runs both).
-        loss: the :class:`~torchrl_tce.objectives.TCELoss` (with its value estimator).
-        sampler: the :class:`~torchrl_tce.transforms.SegmentSampler`.
+        critic: the critic module (its parameters are the critic optimiser's).
+        loss: the algorithm's LossModule (with its value estimator).
         device, dtype: where the learner's modules live and their floating-point dtype
             (``train.dtype``).
     """
@@ -85,17 +83,9 @@ class TCEComponents:
     actor: ProbabilisticActor
     policy: TensorDictSequential
     critic: TensorDictModule
-    obs_norm: RunningNorm
-    critic_mlp: nn.Module
-    loss: TCELoss
-    sampler: SegmentSampler
+    loss: LossModule
     device: torch.device
     dtype: torch.dtype
-
-    @property
-    def estimator(self) -> SegmentAdvantage:
-        """The loss's :class:`~torchrl_tce.value.SegmentAdvantage`."""
-        return self.loss.value_estimator
 
     def to_learner(self, batch: TensorDictBase) -> TensorDictBase:
         """A collected batch on the learner's device, its floating-point entries in its dtype."""
@@ -103,10 +93,61 @@ class TCEComponents:
         dtype = self.dtype
         return batch.apply(lambda x: x.to(dtype) if x.is_floating_point() and x.dtype != dtype else x)
 
+    def prepare(self, batch: TensorDictBase) -> TensorDictBase:
+        """What the trainer does to a collected batch before its updates (in place)."""
+        raise NotImplementedError
+
+    def critic_loss_fn(self, batch: TensorDictBase):
+        """The critic's loss on the episodes ``index`` of a prepared batch, as a function of
+        ``index``."""
+        raise NotImplementedError
+
+    def after_policy_step(self, inputs) -> None:
+        """Called after every policy optimiser step with the minibatch's ``loss.actor_inputs``."""
+
+
+@dataclass
+class TCEComponents(EpisodicComponents):
+    """The TCE pieces of a run, wired together (see :func:`make_tce`); besides the
+    :class:`EpisodicComponents`:
+
+    Attributes:
+        critic: the step critic, reading ``("next", "step_obs")`` through :attr:`obs_norm`
+            and writing ``("next", "step_value")``.
+        obs_norm: running mean / std of the critic's input (updated by :meth:`prepare`).
+        critic_mlp: the critic's network after :attr:`obs_norm` (``critic`` runs both).
+        loss: the :class:`~torchrl_tce.objectives.TCELoss` (with its value estimator).
+        sampler: the :class:`~torchrl_tce.transforms.SegmentSampler`.
+    """
+
+    obs_norm: RunningNorm
+    critic_mlp: nn.Module
+    sampler: SegmentSampler
+
+    @property
+    def estimator(self) -> SegmentAdvantage:
+        """The loss's :class:`~torchrl_tce.value.SegmentAdvantage`."""
+        return self.loss.value_estimator
+
     def update_obs_norm(self, batch: TensorDictBase) -> None:
         """Merges the batch's reached per-step states into the critic's input statistics."""
         valid = require(batch, self.loss.tensor_keys.valid, "the episodic env")
         self.obs_norm.update(require(batch, STEP_OBS_KEY, "the episodic env"), state_mask(valid))
+
+    def critic_loss_fn(self, batch: TensorDictBase):
+        """The critic's loss on the episodes ``index`` of a prepared batch, as a function of
+        ``index``; the critic's input is normalised once (the statistics are fixed here)."""
+        keys = self.loss.tensor_keys
+        with torch.no_grad():
+            states = self.obs_norm(require(batch, STEP_OBS_KEY, "the episodic env"))
+        targets = require(batch, keys.value_target, "the value estimator")
+        valid = require(batch, keys.valid, "the episodic env")
+
+        def loss_fn(index: torch.Tensor) -> torch.Tensor:
+            values = self.critic_mlp(states[index])[..., :-1, :]
+            return self.loss.critic_loss_from_values(values, targets[index], valid[index])["loss_critic"]
+
+        return loss_fn
 
     @torch.no_grad()
     def prepare(self, batch: TensorDictBase) -> TensorDictBase:
@@ -120,7 +161,8 @@ class TCEComponents:
         return batch
 
 
-def _projection(cfg: RunConfig, num_params: int, num_iters: int) -> BaseProjection:
+def make_projection_of(cfg: RunConfig, num_params: int, num_iters: int) -> BaseProjection:
+    """The trust-region projection of ``cfg`` (diagonal for a diagonal policy)."""
     pj = cfg.projection
     schedule = None
     if pj.entropy_schedule != "none":
@@ -132,6 +174,8 @@ def _projection(cfg: RunConfig, num_params: int, num_iters: int) -> BaseProjecti
                                    initial=None if pj.entropy_schedule == "constant" else initial,
                                    total_steps=max(num_iters, 1))
     extra = {"cpu_thread_pool": True} if pj.cpu_thread_pool else {}
+    if cfg.policy.diagonal_cov:
+        extra["diagonal"] = True
     return make_projection(pj.name, eps_mean=pj.eps_mean, eps_cov=pj.eps_cov,
                            trust_region_coef=pj.trust_region_coef, entropy_schedule=schedule, **extra)
 
@@ -139,6 +183,45 @@ def _projection(cfg: RunConfig, num_params: int, num_iters: int) -> BaseProjecti
 def num_iterations(cfg: RunConfig, info: TaskInfo) -> int:
     """Training iterations of the run: ``ceil(total_env_steps / (episodes_per_iter * T))``."""
     return math.ceil(cfg.train.total_env_steps / (cfg.train.episodes_per_iter * info.num_steps))
+
+
+def make_prodmp(cfg: RunConfig, info: TaskInfo) -> ProDMP:
+    """The movement primitive of ``cfg.mp`` on the task's time step, in the learner's dtype."""
+    mp = cfg.mp
+    prodmp = ProDMP(
+        num_dof=info.num_dof, num_basis=mp.num_basis, tau=mp.tau, delay=mp.delay,
+        alpha_phase=mp.alpha_phase, alpha=mp.alpha,
+        basis_bandwidth_factor=mp.basis_bandwidth_factor, num_basis_outside=mp.num_basis_outside,
+        weights_scale=mp.weights_scale, goal_scale=mp.goal_scale,
+        auto_scale_basis=mp.auto_scale_basis, relative_goal=mp.relative_goal,
+        disable_goal=mp.disable_goal, dt=info.dt, dtype=DTYPES[cfg.train.dtype],
+    )
+    if prodmp.max_time < info.num_steps * info.dt:
+        raise ValueError(
+            f"mp: the ProDMP covers {prodmp.max_time:.3g} s but an episode lasts "
+            f"{info.num_steps * info.dt:.3g} s; increase mp.tau"
+        )
+    return prodmp
+
+
+def make_policy_net(cfg: RunConfig, info: TaskInfo, prodmp: ProDMP) -> GaussianMPPolicyNet:
+    """Context -> Gaussian over the MP parameters, as ``cfg.policy`` describes it."""
+    pc = cfg.policy
+    return GaussianMPPolicyNet(
+        info.context_dim, prodmp.num_params, hidden=pc.hidden, activation=ACTIVATIONS[pc.activation],
+        contextual_cov=pc.contextual_cov, init_std=pc.init_std, min_std=pc.min_std, init=pc.init,
+        diagonal_cov=pc.diagonal_cov,
+    )
+
+
+def make_critic_mlp(cfg: RunConfig, in_features: int) -> nn.Module:
+    """The critic's network of ``cfg.critic`` (one value per input row)."""
+    cc = cfg.critic
+    mlp = MLP(in_features=in_features, out_features=1, num_cells=list(cc.hidden),
+              activation_class=ACTIVATIONS[cc.activation])
+    if cc.init == "orthogonal":
+        orthogonal_init_(mlp, output_gain=CRITIC_OUTPUT_GAIN)
+    return mlp
 
 
 def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.device | None = None) -> TCEComponents:
@@ -160,35 +243,17 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     if env is None:
         env = make_env(cfg.env.name, **dict(cfg.env.task_kwargs))
     info = task_info(env)
-    mp = cfg.mp
-    prodmp = ProDMP(
-        num_dof=info.num_dof, num_basis=mp.num_basis, tau=mp.tau, delay=mp.delay,
-        alpha_phase=mp.alpha_phase, alpha=mp.alpha,
-        basis_bandwidth_factor=mp.basis_bandwidth_factor, num_basis_outside=mp.num_basis_outside,
-        weights_scale=mp.weights_scale, goal_scale=mp.goal_scale,
-        auto_scale_basis=mp.auto_scale_basis, relative_goal=mp.relative_goal,
-        disable_goal=mp.disable_goal, dt=info.dt, dtype=DTYPES[cfg.train.dtype],
-    )
-    if prodmp.max_time < info.num_steps * info.dt:
-        raise ValueError(
-            f"mp: the ProDMP covers {prodmp.max_time:.3g} s but an episode lasts "
-            f"{info.num_steps * info.dt:.3g} s; increase mp.tau"
-        )
-    pc, cc = cfg.policy, cfg.critic
-    policy_net = GaussianMPPolicyNet(
-        info.context_dim, prodmp.num_params, hidden=pc.hidden, activation=ACTIVATIONS[pc.activation],
-        contextual_cov=pc.contextual_cov, init_std=pc.init_std, min_std=pc.min_std, init=pc.init,
-    )
+    prodmp = make_prodmp(cfg, info)
+    policy_net = make_policy_net(cfg, info, prodmp)
     actor, policy = make_mp_actor(policy_net, prodmp, info.num_steps)
     obs_norm = RunningNorm(info.state_dim)
-    critic_mlp = MLP(in_features=info.state_dim, out_features=1, num_cells=list(cc.hidden),
-                     activation_class=ACTIVATIONS[cc.activation])
-    if cc.init == "orthogonal":
-        orthogonal_init_(critic_mlp, output_gain=CRITIC_OUTPUT_GAIN)
+    critic_mlp = make_critic_mlp(cfg, info.state_dim)
     critic = TensorDictModule(nn.Sequential(obs_norm, critic_mlp), in_keys=[STEP_OBS_KEY],
                               out_keys=[STEP_VALUE_KEY])
-    loss = TCELoss(actor, critic, prodmp, _projection(cfg, prodmp.num_params, num_iterations(cfg, info)),
-                   entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg)
+    loss = TCELoss(actor, critic, prodmp,
+                   make_projection_of(cfg, prodmp.num_params, num_iterations(cfg, info)),
+                   entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg,
+                   clip_epsilon=cfg.train.clip_epsilon)
     ac = cfg.advantage
     loss.make_value_estimator(gamma=ac.gamma, lmbda=ac.lmbda, mode=ac.mode, normalize=ac.normalize)
     sampler = SegmentSampler(info.num_steps, cfg.segments.num_boundaries, mode=cfg.segments.mode,

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 
@@ -39,6 +39,9 @@ class PolicyConfig:
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     activation: str = "tanh"
     contextual_cov: bool = False
+    # a diagonal covariance (one std per MP parameter: "TCE std", "BBRL std"); needs a
+    # diagonal projection, which the builder then uses
+    diagonal_cov: bool = False
     init_std: float = 1.0
     min_std: float = 1e-5
     lr: float = 3e-4
@@ -106,9 +109,42 @@ class TrainConfig:
     lr_final_factor: float = 0.01
     lr_schedule_iters: int | None = None
     max_grad_norm: float | None = None
+    # PPO's clipped ratio in the policy objective (the "TCE with clipping instead of the
+    # projection" ablation goes with projection.name=none); null: no clipping
+    clip_epsilon: float | None = None
+    # BBRL: the trust-region loss keeps its mean part only and the (shared) covariance is set
+    # to the projected one after every policy step
+    set_variance: bool = False
     # the learner's networks, projection and losses ("float32" or "float64"); collected batches
     # are cast on arrival, collection and evaluation always run a float32 copy of the policy
     dtype: str = "float32"
+
+
+@dataclass
+class SACConfig:
+    """SAC (``algorithm: sac_mp``: one decision per episode, the context as the state, the MP
+    parameters as the action); the actor uses ``policy.*``, the Q-networks ``critic.*``."""
+
+    # MP parameters are squashed into [-action_bound, action_bound] (TanhNormal)
+    action_bound: float = 2.0
+    buffer_size: int = 100_000  # episodes
+    batch_size: int = 256
+    # gradient steps per iteration; null: one per collected episode
+    updates_per_iter: int | None = None
+    # no updates before the buffer holds this many episodes
+    learning_starts: int = 256
+    num_qvalue_nets: int = 2
+    tau: float = 0.005  # Polyak factor of the target Q-networks
+    alpha_init: float = 1.0
+    alpha_lr: float = 3.0e-4
+    fixed_alpha: bool = False
+    # null: -(number of MP parameters)
+    target_entropy: float | None = None
+    # returns are multiplied by this before they reach the Q-networks
+    reward_scale: float = 1.0
+    # intra-op threads of the gradient steps (small networks and batches run fastest on one:
+    # 17 ms per step on 1 thread against 240 ms on 2 beside a busy collector); 0: all of them
+    learner_threads: int = 1
 
 
 @dataclass
@@ -132,6 +168,10 @@ class LogConfig:
 @dataclass
 class RunConfig:
     experiment: str = MISSING
+    # the episodic algorithm: "tce" (segment likelihoods, step critic), "bbrl" (parameter
+    # likelihood, context critic, advantage = return - V(context)) or "sac_mp" (SAC over the
+    # MP parameters, one decision per episode)
+    algorithm: str = "tce"
     seed: int = 0
     device: str = "cpu"
     resume: bool = False
@@ -143,6 +183,7 @@ class RunConfig:
     segments: SegmentConfig = field(default_factory=SegmentConfig)
     advantage: AdvantageConfig = field(default_factory=AdvantageConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     log: LogConfig = field(default_factory=LogConfig)
 
@@ -153,6 +194,7 @@ ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
 }
 DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "float64": torch.float64}
 INITS = ("default", "orthogonal")
+ALGORITHMS = ("tce", "bbrl", "sac_mp")
 ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 
@@ -168,6 +210,26 @@ def _require(condition: bool, field_name: str, message: str) -> None:
 
 def validate(cfg: RunConfig) -> RunConfig:
     """Range checks that the schema's types cannot express; errors name the field."""
+    _require(cfg.algorithm in ALGORITHMS, "algorithm", f"must be one of {ALGORITHMS}")
+    sac = cfg.sac
+    _require(sac.action_bound > 0, "sac.action_bound", "must be > 0")
+    _require(sac.buffer_size >= 1, "sac.buffer_size", "must be >= 1")
+    _require(sac.batch_size >= 1, "sac.batch_size", "must be >= 1")
+    _require(sac.updates_per_iter is None or sac.updates_per_iter >= 0, "sac.updates_per_iter",
+             "must be >= 0 or null")
+    _require(sac.learning_starts >= 0, "sac.learning_starts", "must be >= 0")
+    _require(sac.num_qvalue_nets >= 1, "sac.num_qvalue_nets", "must be >= 1")
+    _require(0 < sac.tau <= 1, "sac.tau", "must be in (0, 1]")
+    _require(sac.alpha_init > 0, "sac.alpha_init", "must be > 0")
+    _require(sac.alpha_lr > 0, "sac.alpha_lr", "must be > 0")
+    _require(sac.reward_scale > 0, "sac.reward_scale", "must be > 0")
+    _require(sac.learner_threads >= 0, "sac.learner_threads", "must be >= 0 (0 = all)")
+    _require(cfg.train.clip_epsilon is None or 0 < cfg.train.clip_epsilon < 1,
+             "train.clip_epsilon", "must be in (0, 1) or null")
+    _require(not cfg.train.set_variance or cfg.algorithm == "bbrl", "train.set_variance",
+             "applies to algorithm=bbrl only")
+    _require(not cfg.train.set_variance or not cfg.policy.contextual_cov, "train.set_variance",
+             "needs a shared covariance (policy.contextual_cov=false)")
     _require(cfg.env.num_workers >= 0, "env.num_workers", "must be >= 0 (0 = in the main process)")
     _require(cfg.train.total_env_steps > 0, "train.total_env_steps", "must be > 0")
     _require(cfg.train.episodes_per_iter >= 1, "train.episodes_per_iter", "must be >= 1")
@@ -231,15 +293,32 @@ def _check_device(name: str) -> None:
                  f"{name!r}: only {backend.device_count()} {device.type} device(s) here")
 
 
+def _load_yaml(path: Path, seen: tuple[Path, ...] = ()):
+    """The YAML file at ``path`` merged over the file its ``base:`` key names (a path relative
+    to ``path``'s folder), recursively: a config states only what differs from its base."""
+    path = path.resolve()
+    if path in seen:
+        chain = " -> ".join(str(p) for p in (*seen, path))
+        raise ConfigError(f"config field 'base': the bases form a cycle: {chain}")
+    if not path.is_file():
+        where = f" (the base of {seen[-1]})" if seen else ""
+        raise ConfigError(f"config file not found: {path}{where}")
+    node = OmegaConf.load(path)
+    base = node.pop("base", None) if isinstance(node, DictConfig) else None
+    if base is None:
+        return node
+    if not isinstance(base, str):
+        raise ConfigError(f"config field 'base' in {path}: must be a path, got {base!r}")
+    return OmegaConf.merge(_load_yaml(path.parent / base, (*seen, path)), node)
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
-    """Schema defaults <- YAML file <- ``key=value`` overrides, then :func:`validate`."""
+    """Schema defaults <- YAML file (over its ``base:`` chain) <- ``key=value`` overrides, then
+    :func:`validate`."""
     try:
         cfg = OmegaConf.structured(RunConfig)
         if path is not None:
-            path = Path(path)
-            if not path.is_file():
-                raise ConfigError(f"config file not found: {path}")
-            cfg = OmegaConf.merge(cfg, OmegaConf.load(path))
+            cfg = OmegaConf.merge(cfg, _load_yaml(Path(path)))
         if overrides:
             cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
         obj: RunConfig = OmegaConf.to_object(cfg)  # resolves ${...} and checks required fields

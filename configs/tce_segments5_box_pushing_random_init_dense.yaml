@@ -1,0 +1,6 @@
+# The number-of-segments ablation: the official TCE run with 5 segment(s) per episode
+# (6 boundaries; the official run has 25 boundaries, 24 segments).
+base: tce_box_pushing_random_init_dense.yaml
+experiment: tce_segments5_box_pushing_random_init_dense
+segments:
+  num_boundaries: 6

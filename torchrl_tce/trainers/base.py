@@ -1,0 +1,281 @@
+"""What every training loop of the library shares: the collector loop, evaluation, history,
+logging, checkpoints and resume. Algorithms subclass :class:`Trainer`."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import functools
+import io
+import json
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.weight_update import SharedMemWeightSyncScheme
+
+from torchrl_tce.envs import drop_reset_copies, make_env
+from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic, write_text_atomic
+from torchrl_tce.trainers.config import RunConfig, to_dict
+from torchrl_tce.trainers.plotting import plot_learning_curve
+
+#: the envs' dtype: collection and evaluation run a policy copy in it (train.dtype: the learner's)
+COLLECT_DTYPE = torch.float32
+#: columns every algorithm writes to ``history.csv`` (then its own :attr:`Trainer.stat_fields`)
+COMMON_FIELDS = ["iteration", "env_steps", "train_success", "train_return", "eval_success",
+                 "eval_return", "collect_s", "update_s"]
+
+
+def linear_lr_factor(iteration: int, final: float, horizon: int) -> float:
+    """Learning-rate factor after ``iteration`` updates: 1 -> ``final`` over ``horizon``, then flat."""
+    return 1.0 - (1.0 - final) * min(iteration, horizon) / horizon
+
+
+@contextlib.contextmanager
+def torch_threads(num_threads: int):
+    """Runs the block with ``num_threads`` intra-op threads and restores the count found."""
+    previous = torch.get_num_threads()
+    if num_threads != previous:
+        torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != previous:
+            torch.set_num_threads(previous)
+
+
+class Trainer:
+    """The loop: ``for batch in collector: update; log; evaluate; checkpoint``.
+
+    A subclass builds its modules in ``__init__`` (after ``super().__init__``, then calls
+    :meth:`_resume_if_asked`) and implements :meth:`_make_collector`, :meth:`update_from_batch`,
+    :meth:`state_dict` / :meth:`_restore` (extending this class's) and :attr:`collect_policy`
+    (the CPU policy the collectors and the evaluation run, a copy of the learner's
+    :attr:`policy`).
+
+    Outputs under ``cfg.log.out_dir``: ``checkpoint.pt`` (atomic, every
+    ``checkpoint_every_iters`` iterations and at the end), ``history.csv``, ``config.yaml``,
+    ``learning_curve.png``, ``final_eval.json`` and the TorchRL logger's files under ``logs/``.
+    With ``cfg.resume`` an existing checkpoint in ``out_dir`` is continued.
+    """
+
+    #: the algorithm's columns of ``history.csv`` after :data:`COMMON_FIELDS`
+    stat_fields: ClassVar[list[str]] = []
+    collect_policy: torch.nn.Module
+    policy: torch.nn.Module
+    num_iters: int
+    steps_per_iter: int
+
+    def __init__(self, cfg: RunConfig) -> None:
+        self.cfg = cfg
+        self.out_dir = Path(cfg.log.out_dir)
+        self.device = torch.device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        self.eval_env = self._env_fn(cfg.seed + 100_000)()
+        self.iteration = 0
+        self.env_steps = 0
+        self.history: list[dict[str, Any]] = []
+        self.logger = None
+        self._logger_state = None
+
+    @property
+    def history_fields(self) -> list[str]:
+        return [*COMMON_FIELDS, *self.stat_fields]
+
+    def _env_fn(self, seed: int, **kwargs):
+        """A picklable env factory whose env draws its first episode from ``seed``."""
+        return functools.partial(make_env, self.cfg.env.name, seed=seed,
+                                 **dict(self.cfg.env.task_kwargs), **kwargs)
+
+    def _resume_if_asked(self) -> None:
+        if self.cfg.resume and (self.out_dir / "checkpoint.pt").is_file():
+            self._restore(load_checkpoint(self.out_dir / "checkpoint.pt"))
+
+    # ------------------------------------------------------------ collection
+    def _make_collector(self):
+        cfg = self.cfg
+        # fresh, reproducible episodes after a resume: every worker's env draws its own stream
+        seed = cfg.seed + 1000 * self.iteration
+        kwargs = dict(policy=self.collect_policy, frames_per_batch=cfg.train.episodes_per_iter,
+                      total_frames=-1, exploration_type=ExplorationType.RANDOM,
+                      auto_register_policy_transforms=False, postproc=drop_reset_copies())
+        if cfg.env.num_workers == 0:
+            collector = Collector(self._env_fn(seed), **kwargs)
+        else:
+            # workers keep their own copy of the weights until update_policy_weights_()
+            schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
+            env_fns = [self._env_fn(seed + 100 * worker) for worker in range(cfg.env.num_workers)]
+            collector = MultiSyncCollector(env_fns, weight_sync_schemes=schemes, **kwargs)
+        collector.set_seed(seed)  # also seeds torch in every worker (the policy's samples)
+        return collector
+
+    def _sync_collect_policy(self, collector=None) -> None:
+        """Copies the learner's weights into the CPU policy (and the collector's workers)."""
+        self.collect_policy.load_state_dict(self.policy.state_dict())
+        if collector is not None:
+            collector.update_policy_weights_()
+
+    # ------------------------------------------------------------ to implement
+
+    def update_from_batch(self, batch: TensorDictBase, collector) -> dict[str, float]:
+        """Learns from one collected batch and synchronises the collector's policy."""
+        raise NotImplementedError
+
+    def _batch_stats(self, batch: TensorDictBase) -> tuple[int, float, float]:
+        """``(env steps, success rate, mean return)`` of a collected batch of episodes."""
+        return (batch.numel() * self.eval_env.task.max_episode_steps,
+                float(batch["next", "success"].float().mean()), float(batch["next", "reward"].mean()))
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "history": self.history,
+            "torch_rng": torch.get_rng_state(),
+            "logger": self.logger.state_dict() if hasattr(self.logger, "state_dict") else None,
+            "config": to_dict(self.cfg),
+        }
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.env_steps = int(state["env_steps"])
+        self.history = list(state["history"])
+        torch.set_rng_state(state["torch_rng"])
+        self._logger_state = state.get("logger")
+
+    def save_checkpoint(self) -> Path:
+        path = save_atomic(self.state_dict(), self.out_dir / "checkpoint.pt")
+        self._write_history()
+        return path
+
+    def _write_history(self) -> None:
+        buffer = io.StringIO()
+        fields = self.history_fields
+        writer = csv.DictWriter(buffer, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        for row in self.history:
+            writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in fields})
+        write_text_atomic(buffer.getvalue(), self.out_dir / "history.csv")
+
+    # ------------------------------------------------------------ evaluation and logging
+    @torch.no_grad()
+    def evaluate(self, episodes: int | None = None, seed: int | None = None) -> tuple[float, float]:
+        """Deterministic episodes: ``(success rate, mean return)``.
+
+        ``seed`` re-seeds the evaluation env first (the same seed gives the same contexts).
+        """
+        episodes = episodes or self.cfg.eval.episodes
+        if seed is not None:
+            self.eval_env.set_seed(seed)
+        successes, returns = [], []
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(episodes):
+                td = self.eval_env.rollout(1, self.collect_policy)
+                successes.append(float(td["next", "success"].float().mean()))
+                returns.append(float(td["next", "reward"].sum()))
+        return sum(successes) / episodes, sum(returns) / episodes
+
+    def _log(self, row: dict[str, Any]) -> None:
+        if self.logger is None:
+            return
+        for key, value in row.items():
+            if key not in ("iteration", "env_steps") and value is not None:
+                self.logger.log_scalar(key, float(value), step=row["env_steps"])
+
+    def _open_logger(self) -> None:
+        if self.cfg.log.logger == "none":
+            return
+        from torchrl.record.loggers import get_logger
+
+        kwargs = {"state_dict": self._logger_state} if self._logger_state else {}
+        self.logger = get_logger(self.cfg.log.logger, logger_name=str(self.out_dir / "logs"),
+                                 experiment_name=self.cfg.experiment, **kwargs)
+
+    @property
+    def title(self) -> str:
+        return f"{self.cfg.algorithm.upper()} on {self.cfg.env.name} (seed {self.cfg.seed})"
+
+    # ------------------------------------------------------------ loop
+    def train(self) -> list[dict[str, Any]]:
+        cfg = self.cfg
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(OmegaConf.to_yaml(OmegaConf.create(to_dict(cfg))), self.out_dir / "config.yaml")
+        self._open_logger()
+        if self.iteration >= self.num_iters:
+            # a finished run; a kill between the last checkpoint and the final evaluation
+            # leaves only the evaluation to do
+            if cfg.eval.final_episodes and not self._final_evaluation_done():
+                self.final_evaluation()
+            return self.history
+        from tqdm import tqdm
+
+        bar = tqdm(total=self.num_iters * self.steps_per_iter, initial=self.env_steps, unit="step",
+                   disable=not cfg.log.progress_bar, dynamic_ncols=True)
+        collector = self._make_collector()
+        try:
+            start = time.perf_counter()
+            for batch in collector:
+                collect_s = time.perf_counter() - start
+                tick = time.perf_counter()
+                stats = self.update_from_batch(batch, collector)
+                update_s = time.perf_counter() - tick
+                steps, success, ret = self._batch_stats(batch)
+                self.iteration += 1
+                self.env_steps += steps
+                row = {
+                    "iteration": self.iteration,
+                    "env_steps": self.env_steps,
+                    "train_success": success,
+                    "train_return": ret,
+                    "eval_success": None,
+                    "eval_return": None,
+                    "collect_s": collect_s,
+                    "update_s": update_s,
+                    **stats,
+                }
+                last = self.iteration >= self.num_iters
+                if cfg.eval.every_iters and (self.iteration % cfg.eval.every_iters == 0 or last):
+                    row["eval_success"], row["eval_return"] = self.evaluate()
+                self.history.append(row)
+                self._log(row)
+                bar.update(steps)
+                shown = row["eval_success"] if row["eval_success"] is not None else row["train_success"]
+                bar.set_postfix(it=self.iteration, success=f"{shown:.2f}", ret=f"{ret:.1f}")
+                if last or self.iteration % cfg.log.checkpoint_every_iters == 0:
+                    self.save_checkpoint()
+                else:
+                    self._write_history()
+                if last:
+                    break
+                start = time.perf_counter()
+        finally:
+            collector.shutdown()
+            bar.close()
+        self._write_history()
+        plot_learning_curve(self.history, self.out_dir / "learning_curve.png", title=self.title)
+        if cfg.eval.final_episodes:
+            self.final_evaluation()
+        return self.history
+
+    def _final_evaluation_done(self) -> bool:
+        path = self.out_dir / "final_eval.json"
+        return path.exists() and json.loads(path.read_text()).get("env_steps") == self.env_steps
+
+    def final_evaluation(self) -> dict[str, Any]:
+        """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
+        drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
+        ``final_eval.json``."""
+        cfg = self.cfg.eval
+        success, ret = self.evaluate(episodes=cfg.final_episodes, seed=cfg.final_seed)
+        result = {"env": self.cfg.env.name, "algorithm": self.cfg.algorithm, "seed": self.cfg.seed,
+                  "env_steps": self.env_steps, "iteration": self.iteration,
+                  "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed,
+                  "success": success, "return": ret}
+        write_text_atomic(json.dumps(result, indent=2) + "\n", self.out_dir / "final_eval.json")
+        return result
