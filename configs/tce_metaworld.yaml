@@ -1,4 +1,6 @@
-# TCE on any Meta-World v3 task (override env.name=metaworld/<task>-v3); reference Meta-World hyperparameters (docs/design.md §8).
+# TCE on any Meta-World v3 task (override env.name=metaworld/<task>-v3): the official Meta-World
+# settings (docs/design.md §8): 2x128 ReLU networks, orthogonal init, linear entropy bound to 0,
+# lr decay over the run's 7600 iterations (60.8M env steps).
 experiment: tce_metaworld
 seed: 0
 env:
@@ -16,10 +18,15 @@ mp:
   relative_goal: true
 policy:
   hidden: [128, 128]
+  activation: relu
+  init: orthogonal
+  min_std: 1.0e-5
   lr: 3.0e-4
   epochs: 50
 critic:
   hidden: [128, 128]
+  activation: relu
+  init: orthogonal
   lr: 3.0e-4
   epochs: 50
 projection:
@@ -27,10 +34,12 @@ projection:
   eps_mean: 0.005
   eps_cov: 5.0e-4
   trust_region_coef: 1.0
+  entropy_schedule: linear
+  entropy_target: 0.0
 segments:
   num_boundaries: 25
 train:
-  total_env_steps: 20000000
+  total_env_steps: 60800000
   episodes_per_iter: 16
 eval:
   every_iters: 10
