@@ -107,7 +107,7 @@ def test_critic_loss_is_mse_against_returns():
     td = episodes(policy)
     value = td["observation"] @ torch.tensor([1.0, -2.0, 0.5]) + 0.3
     expected = ((value - td["next", "reward"].squeeze(-1)) ** 2).mean()
-    assert float(loss.critic_loss(td.clone())["loss_critic"]) == pytest.approx(float(expected), rel=1e-5)
+    assert float(loss.critic_loss(td.clone())["loss_critic"].detach()) == pytest.approx(float(expected), rel=1e-5)
 
 
 def test_set_variance_keeps_only_the_mean_trust_region_term():
