@@ -18,11 +18,12 @@ from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEs
 
 from torchrl_tce.layout import require
 from torchrl_tce.objectives.projected import (
-    all_rows_equal,
+    check_clip_epsilon,
     distribution_params,
     project_policy,
     ratio_gain,
     shared_rows,
+    stored_policy,
 )
 from torchrl_tce.projections import BaseProjection
 
@@ -161,9 +162,6 @@ class BBRLLoss(LossModule):
         for name, value in (("entropy_coef", entropy_coef), ("critic_coef", critic_coef)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite float >= 0, got {value}")
-        if clip_epsilon is not None and not (isinstance(clip_epsilon, (int, float))
-                                             and 0 < clip_epsilon < 1):
-            raise ValueError(f"clip_epsilon must be in (0, 1) or None, got {clip_epsilon}")
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.projection = projection
@@ -171,7 +169,7 @@ class BBRLLoss(LossModule):
         self.critic_coef = float(critic_coef)
         self.normalize_advantage = bool(normalize_advantage)
         self.set_variance = bool(set_variance)
-        self.clip_epsilon = None if clip_epsilon is None else float(clip_epsilon)
+        self.clip_epsilon = check_clip_epsilon(clip_epsilon)
         self.register_buffer("iteration", torch.zeros((), dtype=torch.int64))
         critic_out = getattr(critic_network, "out_keys", None)
         if critic_out is not None and len(critic_out) == 1:
@@ -223,12 +221,7 @@ class BBRLLoss(LossModule):
 
     # ------------------------------------------------------------ pieces
     def _old_policy(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        loc = require(tensordict, self.tensor_keys.loc, "the policy at collection")
-        scale_tril = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
-        rows = scale_tril.flatten(0, -3) if scale_tril.ndim > 2 else None
-        if rows is not None and all_rows_equal(rows):
-            scale_tril = rows[0]
-        return loc, scale_tril
+        return stored_policy(tensordict, self.tensor_keys.loc, self.tensor_keys.scale_tril)
 
     def advantage(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``R - V(context)`` ``[N, 1]`` from the value estimator (computed if missing),

@@ -102,6 +102,27 @@ def all_rows_equal(value: torch.Tensor) -> bool:
     return bool((flat == flat[:1]).all())
 
 
+def stored_policy(tensordict: TensorDictBase, loc_key: NestedKey,
+                  scale_key: NestedKey) -> tuple[torch.Tensor, torch.Tensor]:
+    """The policy stored with the episodes at collection: ``loc`` and its factor, ``[P, P]``
+    when every episode has the same one (a shared covariance)."""
+    loc = require(tensordict, loc_key, "the policy at collection")
+    scale_tril = require(tensordict, scale_key, "the policy at collection")
+    rows = scale_tril.flatten(0, -3) if scale_tril.ndim > 2 else None
+    if rows is not None and all_rows_equal(rows):
+        scale_tril = rows[0]
+    return loc, scale_tril
+
+
+def check_clip_epsilon(clip_epsilon: float | None) -> float | None:
+    """``clip_epsilon`` as a float in (0, 1), or None (no clipping)."""
+    if clip_epsilon is None:
+        return None
+    if not (isinstance(clip_epsilon, (int, float)) and 0 < clip_epsilon < 1):
+        raise ValueError(f"clip_epsilon must be in (0, 1) or None, got {clip_epsilon}")
+    return float(clip_epsilon)
+
+
 def ratio_gain(ratio: torch.Tensor, advantage: torch.Tensor, clip_epsilon: float | None) -> torch.Tensor:
     """``r A``, or PPO's ``min(r A, clip(r, 1 - eps, 1 + eps) A)`` with ``clip_epsilon``."""
     gain = ratio * advantage

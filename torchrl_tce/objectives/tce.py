@@ -18,10 +18,12 @@ from torchrl_tce.layout import batch_scalar, require
 from torchrl_tce.modules.prodmp import ProDMP, SegmentBasis
 from torchrl_tce.objectives.projected import (
     all_rows_equal,
+    check_clip_epsilon,
     distribution_params,
     project_policy,
     ratio_gain,
     shared_rows,
+    stored_policy,
 )
 from torchrl_tce.projections import BaseProjection
 from torchrl_tce.value import SegmentAdvantage
@@ -207,10 +209,7 @@ class TCELoss(LossModule):
                             ("segment_reg", segment_reg)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite float >= 0, got {value}")
-        if clip_epsilon is not None and not (isinstance(clip_epsilon, (int, float))
-                                             and 0 < clip_epsilon < 1):
-            raise ValueError(f"clip_epsilon must be in (0, 1) or None, got {clip_epsilon}")
-        self.clip_epsilon = None if clip_epsilon is None else float(clip_epsilon)
+        self.clip_epsilon = check_clip_epsilon(clip_epsilon)
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.prodmp = prodmp
@@ -328,12 +327,7 @@ class TCELoss(LossModule):
 
     def _old_policy(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """The stored old policy; its factor ``[P, P]`` when every episode has the same one."""
-        loc = require(tensordict, self.tensor_keys.loc, "the policy at collection")
-        scale_tril = require(tensordict, self.tensor_keys.scale_tril, "the policy at collection")
-        rows = scale_tril.flatten(0, -3) if scale_tril.ndim > 2 else None
-        if rows is not None and all_rows_equal(rows):
-            scale_tril = rows[0]
-        return loc, scale_tril
+        return stored_policy(tensordict, self.tensor_keys.loc, self.tensor_keys.scale_tril)
 
     @torch.no_grad()
     def _old_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
