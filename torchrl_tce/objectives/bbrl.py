@@ -3,7 +3,6 @@ sampled parameters, with a critic of the context."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -19,7 +18,9 @@ from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEs
 from torchrl_tce.layout import require
 from torchrl_tce.objectives.projected import (
     check_clip_epsilon,
+    check_coefficients,
     distribution_params,
+    old_factor_like,
     project_policy,
     ratio_gain,
     shared_rows,
@@ -159,9 +160,7 @@ class BBRLLoss(LossModule):
         super().__init__()
         if not isinstance(projection, BaseProjection):
             raise TypeError(f"projection must be a BaseProjection, got {type(projection).__name__}")
-        for name, value in (("entropy_coef", entropy_coef), ("critic_coef", critic_coef)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite float >= 0, got {value}")
+        check_coefficients(entropy_coef=entropy_coef, critic_coef=critic_coef)
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.projection = projection
@@ -282,12 +281,7 @@ class BBRLLoss(LossModule):
         shared = shared_rows(scale_tril, loc.ndim - 1)
         if shared is not None:
             scale_tril = shared
-            old_scale = inputs.old_scale
-            if old_scale.ndim != 2:
-                raise ValueError("the policy's covariance is shared but the stored old scale_tril "
-                                 "differs across episodes: the batch mixes policy versions")
-        else:
-            old_scale = inputs.old_scale.expand_as(scale_tril) if inputs.old_scale.ndim == 2 else inputs.old_scale
+        old_scale = old_factor_like(inputs.old_loc, inputs.old_scale, shared is not None)
         step = int(self.iteration) if step is None else step
         proj = project_policy(self.projection, loc, scale_tril, inputs.old_loc, old_scale, step=step,
                               mean_only_trust_region=mean_only)

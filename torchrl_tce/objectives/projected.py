@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -112,6 +113,27 @@ def stored_policy(tensordict: TensorDictBase, loc_key: NestedKey,
     if rows is not None and all_rows_equal(rows):
         scale_tril = rows[0]
     return loc, scale_tril
+
+
+def old_factor_like(old_loc: torch.Tensor, old_scale: torch.Tensor, shared: bool) -> torch.Tensor:
+    """The stored old factor in the layout of the new one: ``[P, P]`` if the new policy's
+    covariance is ``shared``, else one per row of ``old_loc``."""
+    if not shared:
+        rows = old_loc.shape[:-1]
+        return old_scale.expand(*rows, -1, -1) if old_scale.ndim == 2 else old_scale
+    if old_scale.ndim != 2:
+        raise ValueError(
+            "the policy's covariance is shared but the stored old scale_tril differs across "
+            "episodes: the batch mixes data of several policy versions"
+        )
+    return old_scale
+
+
+def check_coefficients(**coefficients: float) -> None:
+    """Each named loss coefficient must be a finite float >= 0."""
+    for name, value in coefficients.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite float >= 0, got {value}")
 
 
 def check_clip_epsilon(clip_epsilon: float | None) -> float | None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -19,7 +18,9 @@ from torchrl_tce.modules.prodmp import ProDMP, SegmentBasis
 from torchrl_tce.objectives.projected import (
     all_rows_equal,
     check_clip_epsilon,
+    check_coefficients,
     distribution_params,
+    old_factor_like,
     project_policy,
     ratio_gain,
     shared_rows,
@@ -65,15 +66,7 @@ class ActorInputs(NamedTuple):
 
     def old_scale_tril(self, shared: bool) -> torch.Tensor:
         """The old factor in the layout of the new one: ``[P, P]`` if ``shared`` else per row."""
-        if not shared:
-            rows = self.old_loc.shape[:-1]
-            return self.old_scale.expand(*rows, -1, -1) if self.old_scale.ndim == 2 else self.old_scale
-        if self.old_scale.ndim != 2:
-            raise ValueError(
-                "the policy's covariance is shared but the stored old scale_tril differs across "
-                "episodes: the batch mixes data of several policy versions"
-            )
-        return self.old_scale
+        return old_factor_like(self.old_loc, self.old_scale, shared)
 
 
 class TCELoss(LossModule):
@@ -205,10 +198,7 @@ class TCELoss(LossModule):
             raise TypeError(f"projection must be a BaseProjection, got {type(projection).__name__}")
         if not isinstance(prodmp, ProDMP):
             raise TypeError(f"prodmp must be a ProDMP, got {type(prodmp).__name__}")
-        for name, value in (("entropy_coef", entropy_coef), ("critic_coef", critic_coef),
-                            ("segment_reg", segment_reg)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite float >= 0, got {value}")
+        check_coefficients(entropy_coef=entropy_coef, critic_coef=critic_coef, segment_reg=segment_reg)
         self.clip_epsilon = check_clip_epsilon(clip_epsilon)
         self.actor_network = actor_network
         self.critic_network = critic_network
