@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch.distributions import MultivariateNormal
 
+from tests.learning import assert_learns
 from tests.test_tce_loss import DT, D, T, critic_module, episode_batch
 from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
@@ -151,8 +152,4 @@ def test_tce_ablations_learn_point_mass(tmp_path, variant):
         f"log.out_dir={tmp_path}", "log.progress_bar=false", "train.total_env_steps=24000",
         "eval.every_iters=0", "seed=3", "eval.final_episodes=0", *extra])
     trainer = TCETrainer(cfg)
-    before = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    trainer.train()
-    after = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    for b, a in zip(before, after):
-        assert a > b + 4.0, (before, after)
+    assert_learns(trainer, margin=4.0)

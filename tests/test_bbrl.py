@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tests.learning import assert_learns
 from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
 from torchrl_tce.objectives import BBRLLoss
@@ -186,11 +187,7 @@ def test_bbrl_learns_point_mass(tmp_path, variant):
     """Deterministic return on the same goals before and after a CI-sized run (32k steps)."""
     extra = ["policy.diagonal_cov=true"] if variant == "std" else []
     trainer = trainer_for(tmp_path, "eval.every_iters=0", "eval.final_episodes=0", "seed=3", *extra)
-    before = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    trainer.train()
-    after = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    for b, a in zip(before, after):
-        assert a > b + 4.0, (before, after)
+    assert_learns(trainer, margin=4.0)
 
 
 def test_forward_works_on_a_clone_and_follows_set_keys():

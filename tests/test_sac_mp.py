@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from tests.learning import assert_learns
 from torchrl_tce.envs import make_env
 from torchrl_tce.trainers import SACMPTrainer, load_config, make_sac_mp, make_trainer
 from torchrl_tce.trainers.builder_sac import TRANSITION_KEYS
@@ -85,8 +86,4 @@ def test_bad_sac_config_names_the_field():
 def test_sac_mp_learns_point_mass(tmp_path):
     """Deterministic return on the same goals before and after the config's 32k steps."""
     trainer = SACMPTrainer(config(tmp_path, "eval.every_iters=0", "eval.final_episodes=0", "seed=3"))
-    before = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    trainer.train()
-    after = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    for b, a in zip(before, after):
-        assert a > b + 4.0, (before, after)
+    assert_learns(trainer, margin=4.0)

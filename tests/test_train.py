@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from tests.learning import assert_learns
 from torchrl_tce import plot
 from torchrl_tce.train import main as train_main
 from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, make_tce
@@ -129,13 +130,9 @@ def test_tce_learns_point_mass(tmp_path):
     cfg = config(tmp_path, "train.total_env_steps=24000", "eval.every_iters=0", "seed=3",
                  "eval.final_episodes=0")
     trainer = TCETrainer(cfg)
-    before = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
-    trainer.train()
-    after = [trainer.evaluate(episodes=32, seed=seed)[1] for seed in (123, 456)]
     # Returns are sums of -distance over 50 steps (about -18 for the initial policy, which
     # stays near the start); the trained one must be far better on both sets of goals.
-    for b, a in zip(before, after):
-        assert a > b + 5.0, (before, after)
+    assert_learns(trainer, margin=5.0)
 
 
 def _comparable(history):
