@@ -1,4 +1,4 @@
-"""Episodic robot tasks: trajectory-tracking execution, box pushing and Meta-World.
+"""Episodic robot tasks: trajectory-tracking execution, box pushing, hopper jump and Meta-World.
 
 Entry points: :func:`make_env` (TorchRL env, ``mode="episodic"`` or ``"step"``),
 :func:`make_task` (the step-based gymnasium task), :func:`list_tasks`.
@@ -10,6 +10,7 @@ Example:
     [('action', 'pos'), ('action', 'vel')]
 """
 
+from torchrl_tce.envs import box_pushing, hopper_jump  # noqa: F401,E402  (register the gymnasium ids)
 from torchrl_tce.envs.episodic import STEP_INFO_KEYS, TrajectoryTrackingEnv
 from torchrl_tce.envs.make import (
     STEP_INFO_FLAGS,
@@ -23,12 +24,6 @@ from torchrl_tce.envs.metaworld_tasks import METAWORLD_TASK_NAMES, MetaWorldTask
 from torchrl_tce.envs.protocol import DEFAULT_FAILURE_PENALTY, TrackableTask, check_trackable
 from torchrl_tce.envs.torchrl_env import PER_STEP_KEYS, EpisodicEnv, drop_reset_copies
 from torchrl_tce.envs.toy import PointMassTask
-
-try:  # registers the box pushing gymnasium ids; the package may not exist yet
-    from torchrl_tce.envs import box_pushing  # noqa: F401
-except ImportError as _err:  # pragma: no cover
-    if getattr(_err, "name", None) != "torchrl_tce.envs.box_pushing":
-        raise
 
 __all__ = [
     "DEFAULT_FAILURE_PENALTY",

@@ -51,6 +51,14 @@ class TrajectoryTrackingEnv(gym.Wrapper):
       rewards and flags are zero, states repeat the last valid state.
     - ``success`` / ``is_success`` (the task's success at the last valid step), ``unstable``,
       ``invalid_action``, ``episode_length`` (number of valid steps).
+    - ``metrics``: ``{name: value}`` for each of the task's ``episode_metrics``, read from the
+      last valid step's info (NaN for an episode that failed before or at that step).
+
+    Event rewards: for a task with a ``reward_event`` (a boolean step-info entry), the rewards
+    from the first step where it is True on are summed onto that step and the later steps get
+    0 (``collect_event_rewards=True``, the default). The episode return is unchanged; a
+    step-based credit assignment (TCE's segments) then credits the whole outcome to the event,
+    as the paper's runs did for hopper jump's lift-off. Without the event nothing changes.
 
     Failures never reach the simulator's internals: a trajectory of the wrong shape raises a
     ``ValueError``; a non-finite trajectory is not simulated and yields a one-step episode
@@ -62,6 +70,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         task: a trackable task (gymnasium env following :mod:`torchrl_tce.envs.protocol`).
         failure_penalty: reward of a failed episode's last step; defaults to the task's
             ``failure_penalty`` attribute, else :data:`DEFAULT_FAILURE_PENALTY`.
+        collect_event_rewards: apply the event-reward remap of a task with a ``reward_event``.
 
     Example:
         >>> import numpy as np
@@ -74,7 +83,10 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         ((51, 6), True)
     """
 
-    def __init__(self, task: gym.Env, failure_penalty: float | None = None) -> None:
+    def __init__(
+        self, task: gym.Env, failure_penalty: float | None = None,
+        collect_event_rewards: bool = True,
+    ) -> None:
         check_trackable(task)
         super().__init__(task)
         self.horizon = int(task.max_episode_steps)
@@ -92,6 +104,8 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         if failure_penalty is None:
             failure_penalty = getattr(task, "failure_penalty", DEFAULT_FAILURE_PENALTY)
         self.failure_penalty = float(failure_penalty)
+        self.metric_names = tuple(getattr(task, "episode_metrics", ()))
+        self.reward_event = getattr(task, "reward_event", None) if collect_event_rewards else None
         traj_box = gym.spaces.Box(-np.inf, np.inf, (self.horizon, self.num_dof), np.float64)
         self.action_space = gym.spaces.Dict({"pos": traj_box, "vel": traj_box})
         self.observation_space = gym.spaces.Box(
@@ -165,8 +179,12 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         }
         out["step_obs"][0] = reset_obs
         if np.isfinite(pos).all() and np.isfinite(vel).all():
-            length, unstable, last_info = self._track(pos, vel, out)
+            length, unstable, last_info, event_step = self._track(pos, vel, out)
             invalid = bool(last_info.get("invalid_action", False))
+            if event_step is not None and event_step < length:
+                rewards = out["step_reward"]
+                rewards[event_step] = rewards[event_step:length].sum()
+                rewards[event_step + 1 :] = 0.0
         else:
             length, unstable, last_info = self._reject(out)
             invalid = True
@@ -184,6 +202,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
             unstable=unstable,
             invalid_action=invalid,
             episode_length=length,
+            metrics={name: float(last_info.get(name, np.nan)) for name in self.metric_names},
         )
         context = out["step_obs"][length][self.context_mask]
         episode_return = float(out["step_reward"].sum())
@@ -200,7 +219,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
 
     def _track(
         self, pos: np.ndarray, vel: np.ndarray, out: dict[str, np.ndarray]
-    ) -> tuple[int, bool, dict[str, Any]]:
+    ) -> tuple[int, bool, dict[str, Any], int | None]:
         task = self.env
         step_obs, rewards = out["step_obs"], out["step_reward"]
         terminated_flags, truncated_flags = out["step_terminated"], out["step_truncated"]
@@ -208,6 +227,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         tracking_action, task_step = task.tracking_action, task.step
         info: dict[str, Any] = {}
         length, crashed = self.horizon, False
+        event, event_step = self.reward_event, None
         # The loop only records: finiteness is checked once, vectorised, afterwards. A state
         # that turned non-finite is cut there; simulating on from it cannot change the
         # recorded prefix, and MuJoCo tasks flag (and end on) instability themselves.
@@ -223,6 +243,8 @@ class TrajectoryTrackingEnv(gym.Wrapper):
             rewards[k] = reward
             executed_pos[k] = task.current_pos
             executed_vel[k] = task.current_vel
+            if event_step is None and event is not None and info.get(event, False):
+                event_step = k
             if terminated or truncated:
                 terminated_flags[k] = terminated
                 truncated_flags[k] = truncated
@@ -248,4 +270,4 @@ class TrajectoryTrackingEnv(gym.Wrapper):
             truncated_flags[:] = False
             terminated_flags[last] = True
             info = {"is_success": False}
-        return length, unstable, info
+        return length, unstable, info, event_step

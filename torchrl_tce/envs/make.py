@@ -40,6 +40,15 @@ def _box_pushing_factory(reward_type: str, random_init: bool) -> Callable[..., g
     return factory
 
 
+def _hopper_jump_factory(sparse: bool) -> Callable[..., gym.Env]:
+    def factory(**kwargs: Any) -> gym.Env:
+        from torchrl_tce.envs.hopper_jump import HopperJumpEnv
+
+        return HopperJumpEnv(sparse=sparse, **kwargs)
+
+    return factory
+
+
 def _metaworld_factory(task_name: str) -> Callable[..., gym.Env]:
     def factory(**kwargs: Any) -> gym.Env:
         return MetaWorldTask(task_name, **kwargs)
@@ -54,6 +63,8 @@ def _registry() -> dict[str, Callable[..., gym.Env]]:
         tasks[f"box_pushing_random_init_{suffix}"] = _box_pushing_factory(reward_type, True)
     for name in METAWORLD_TASK_NAMES:
         tasks[f"metaworld/{name}"] = _metaworld_factory(name)
+    tasks["hopper_jump"] = _hopper_jump_factory(sparse=False)
+    tasks["hopper_jump_sparse"] = _hopper_jump_factory(sparse=True)
     tasks["toy/point_mass"] = PointMassTask
     return tasks
 
@@ -107,9 +118,9 @@ class StepInfoWrapper(gym.Wrapper):
     """Step-based view of a trackable task for :class:`~torchrl.envs.GymWrapper`.
 
     Casts observations to float32 (unbounded spec), always provides the boolean info entries of
-    :data:`STEP_INFO_FLAGS` and the task's ``current_pos`` as ``executed_pos`` (float32 [D], the
-    executed motion, e.g. for smoothness metrics), also at reset, and truncates after
-    ``max_episode_steps``.
+    :data:`STEP_INFO_FLAGS`, the task's ``current_pos`` as ``executed_pos`` (float32 [D], the
+    executed motion, e.g. for smoothness metrics) and its ``episode_metrics`` (float32 scalars),
+    also at reset, and truncates after ``max_episode_steps``.
 
     Example:
         >>> env = StepInfoWrapper(PointMassTask())
@@ -125,11 +136,14 @@ class StepInfoWrapper(gym.Wrapper):
             -np.inf, np.inf, task.observation_space.shape, np.float32
         )
         self.max_episode_steps = int(task.max_episode_steps)
+        self.metric_names = tuple(getattr(task, "episode_metrics", ()))
         self._steps = 0
 
     def _flags(self, info: dict[str, Any]) -> dict[str, Any]:
         flags = {key: np.bool_(bool(info.get(key, False))) for key in STEP_INFO_FLAGS}
         flags["executed_pos"] = np.asarray(self.env.current_pos, dtype=np.float32)
+        for name in self.metric_names:
+            flags[name] = np.float32(info.get(name, np.nan))
         return flags
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -168,7 +182,11 @@ def make_step_env(
     env = GymWrapper(StepInfoWrapper(task), device=device)
     info_spec = Composite({key: Categorical(2, (), dtype=torch.bool) for key in STEP_INFO_FLAGS})
     info_spec["executed_pos"] = Unbounded((int(task.num_dof),), dtype=torch.float32)
-    env.set_info_dict_reader(default_info_dict_reader([*STEP_INFO_FLAGS, "executed_pos"], spec=info_spec))
+    metric_names = list(getattr(task, "episode_metrics", ()))
+    for name in metric_names:
+        info_spec[name] = Unbounded((), dtype=torch.float32)
+    keys = [*STEP_INFO_FLAGS, "executed_pos", *metric_names]
+    env.set_info_dict_reader(default_info_dict_reader(keys, spec=info_spec))
     if seed is not None:
         env.set_seed(seed)
     return env
@@ -180,6 +198,7 @@ def make_env(
     device: str | torch.device = "cpu",
     seed: int | None = None,
     failure_penalty: float | None = None,
+    collect_event_rewards: bool = True,
     **task_kwargs: Any,
 ) -> EnvBase:
     """Build a TorchRL env for a task, episodic (one trajectory per step) or step-based.
@@ -194,6 +213,8 @@ def make_env(
         seed: if given, seeds the env (the next reset is reproducible).
         failure_penalty: episodic mode only, overrides the task's penalty for invalid
             trajectories and unstable simulations.
+        collect_event_rewards: episodic mode only: move the rewards from a task's reward event
+            on onto the event's step (see :class:`TrajectoryTrackingEnv`).
         **task_kwargs: passed to the task constructor.
 
     Raises:
@@ -208,11 +229,14 @@ def make_env(
     if mode == "step":
         if failure_penalty is not None:
             raise ValueError("failure_penalty applies to mode='episodic' only")
+        if not collect_event_rewards:
+            raise ValueError("collect_event_rewards applies to mode='episodic' only")
         return make_step_env(name, device=device, seed=seed, **task_kwargs)
     if mode != "episodic":
         raise ValueError(f"mode must be 'episodic' or 'step', got {mode!r}")
     tracking = TrajectoryTrackingEnv(
-        make_task(name, **task_kwargs), failure_penalty=failure_penalty
+        make_task(name, **task_kwargs), failure_penalty=failure_penalty,
+        collect_event_rewards=collect_event_rewards,
     )
     env = EpisodicEnv(tracking, device=device)
     if seed is not None:

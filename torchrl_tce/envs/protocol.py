@@ -22,6 +22,12 @@ Optional attributes:
 
 - ``failure_penalty`` (float): reward given to an episode whose desired trajectory is not
   finite or whose simulation became unstable (default :data:`DEFAULT_FAILURE_PENALTY`).
+- ``episode_metrics`` (tuple of str): step-info entries (floats) whose value at an episode's
+  last step measures the episode (e.g. hopper jump's ``"max_height"``); the envs expose them and
+  the trainers log them next to the success rate.
+- ``reward_event`` (str): a boolean step-info entry marking an event (e.g. hopper jump's
+  ``"has_left_floor"``); the episodic execution moves the rewards from the event's first step on
+  onto that step (see :class:`~torchrl_tce.envs.episodic.TrajectoryTrackingEnv`).
 
 Step ``info`` dictionaries should carry ``is_success``, ``unstable`` and ``invalid_action``.
 """

@@ -57,6 +57,8 @@ class EpisodicEnv(EnvBase):
       episode ended, usable as a batch mask), ``"executed_pos"``, ``"executed_vel"`` [T, D].
     - ``("next", "success"|"unstable"|"invalid_action")`` [1] bool,
       ``("next", "episode_length")`` [1] int64 (number of valid steps).
+    - ``("next", name)`` [1] float32 for each of the task's ``episode_metrics`` (e.g. hopper
+      jump's ``"max_height"``), NaN for a failed episode.
 
     Seeding: ``set_seed(s)`` makes the next reset draw its task from seed ``s``; later
     resets continue that stream, so seeded runs are reproducible.
@@ -115,6 +117,13 @@ class EpisodicEnv(EnvBase):
             invalid_action=_flag_spec(1),
             episode_length=Unbounded((1,), dtype=torch.int64),
         )
+        self.metric_names = tracking_env.metric_names
+        taken = set(self.full_observation_spec.keys()) | {"reward", "done", "terminated", "truncated"}
+        clashes = sorted(taken.intersection(self.metric_names))
+        if clashes:
+            raise ValueError(f"task episode_metrics {clashes} clash with the env's own keys")
+        for name in self.metric_names:
+            self.full_observation_spec[name] = Unbounded((1,), dtype=torch.float32)
         self.full_reward_spec = Composite(reward=Unbounded((1,), dtype=torch.float32))
         self.full_done_spec = Composite(
             done=_flag_spec(1), terminated=_flag_spec(1), truncated=_flag_spec(1)
@@ -190,6 +199,8 @@ class EpisodicEnv(EnvBase):
             },
             batch_size=[],
         )
+        for name, value in info["metrics"].items():
+            out[name] = torch.tensor([value], dtype=torch.float32)
         return out.to(self.device) if self.device != torch.device("cpu") else out
 
     def close(self, *, raise_if_closed: bool = True) -> None:

@@ -8,6 +8,7 @@ import csv
 import importlib.util
 import io
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -87,7 +88,9 @@ class Trainer:
 
     @property
     def history_fields(self) -> list[str]:
-        return [*COMMON_FIELDS, *self.stat_fields]
+        metrics = [f"{split}_{name}" for name in self.interaction.metric_names
+                   for split in ("train", "eval")]
+        return [*COMMON_FIELDS, *metrics, *self.stat_fields]
 
     @property
     def steps_per_iter(self) -> int:
@@ -169,22 +172,35 @@ class Trainer:
         write_text_atomic(buffer.getvalue(), self.out_dir / "history.csv")
 
     # ------------------------------------------------------------ evaluation and logging
-    @torch.no_grad()
     def evaluate(self, episodes: int | None = None, seed: int | None = None) -> tuple[float, float]:
         """Deterministic episodes: ``(success rate, mean return)``.
 
         ``seed`` re-seeds the evaluation env first (the same seed gives the same contexts).
         """
+        result = self.evaluate_episodes(episodes, seed)
+        return result["success"], result["return"]
+
+    @torch.no_grad()
+    def evaluate_episodes(self, episodes: int | None = None, seed: int | None = None) -> dict[str, float]:
+        """Deterministic episodes: the mean ``success``, ``return`` and task metrics (e.g. hopper
+        jump's ``max_height``; NaN-aware means), as :meth:`evaluate`."""
         episodes = episodes or self.cfg.eval.episodes
         if seed is not None:
             self.eval_env.set_seed(seed)
         successes, returns = [], []
+        metrics: dict[str, list[float]] = {name: [] for name in self.interaction.metric_names}
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             for _ in range(episodes):
-                success, ret = self.interaction.episode(self.eval_env, self.collect_policy)
+                success, ret, values = self.interaction.episode(self.eval_env, self.collect_policy)
                 successes.append(success)
                 returns.append(ret)
-        return sum(successes) / episodes, sum(returns) / episodes
+                for name, value in values.items():
+                    metrics[name].append(value)
+        result = {"success": sum(successes) / episodes, "return": sum(returns) / episodes}
+        for name, values in metrics.items():
+            finite = [v for v in values if not math.isnan(v)]
+            result[name] = sum(finite) / len(finite) if finite else math.nan
+        return result
 
     def log_video(self) -> None:
         """Renders one deterministic episode (the first final-evaluation context), logs it as
@@ -246,6 +262,7 @@ class Trainer:
                 stats = self.update_from_batch(batch, collector)
                 update_s = time.perf_counter() - tick
                 steps, success, ret = self._batch_stats(batch)
+                train_metrics = self.interaction.batch_metrics(batch)
                 self.iteration += 1
                 self.env_steps += steps
                 row = {
@@ -257,11 +274,14 @@ class Trainer:
                     "eval_return": None,
                     "collect_s": collect_s,
                     "update_s": update_s,
+                    **{f"train_{name}": value for name, value in train_metrics.items()},
                     **stats,
                 }
                 last = self.iteration >= self.num_iters
                 if cfg.eval.every_iters and (self.iteration % cfg.eval.every_iters == 0 or last):
-                    row["eval_success"], row["eval_return"] = self.evaluate()
+                    result = self.evaluate_episodes()
+                    row["eval_success"], row["eval_return"] = result.pop("success"), result.pop("return")
+                    row.update({f"eval_{name}": value for name, value in result.items()})
                     if cfg.log.video_every_iters and self.iteration % cfg.log.video_every_iters == 0:
                         self.log_video()
                 self.history.append(row)
@@ -294,10 +314,9 @@ class Trainer:
         drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
         ``final_eval.json``."""
         cfg = self.cfg.eval
-        success, ret = self.evaluate(episodes=cfg.final_episodes, seed=cfg.final_seed)
+        measured = self.evaluate_episodes(episodes=cfg.final_episodes, seed=cfg.final_seed)
         result = {"env": self.cfg.env.name, "algorithm": self.cfg.algorithm, "seed": self.cfg.seed,
                   "env_steps": self.env_steps, "iteration": self.iteration,
-                  "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed,
-                  "success": success, "return": ret}
+                  "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed, **measured}
         write_text_atomic(json.dumps(result, indent=2) + "\n", self.out_dir / "final_eval.json")
         return result

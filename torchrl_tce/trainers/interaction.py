@@ -30,6 +30,8 @@ class EpisodicInteraction:
         task = make_task(cfg.env.name, **dict(cfg.env.task_kwargs))
         self.horizon = int(task.max_episode_steps)
         self.dt = float(task.dt)  # of a control step
+        #: the task's episode measures (e.g. hopper jump's max_height), logged beside success
+        self.metric_names = tuple(getattr(task, "episode_metrics", ()))
 
     def env_fn(self, seed: int):
         """A picklable env factory whose env draws its first episode from ``seed``."""
@@ -51,10 +53,20 @@ class EpisodicInteraction:
         return (batch.numel() * self.horizon, float(batch["next", "success"].float().mean()),
                 float(batch["next", "reward"].mean()))
 
-    def episode(self, env: EnvBase, policy) -> tuple[float, float]:
-        """``(success, return)`` of one episode of ``policy`` on ``env``."""
+    def batch_metrics(self, batch: TensorDictBase) -> dict[str, float]:
+        """Mean of each task metric over the batch's episodes (NaN-aware)."""
+        return {name: _nanmean(batch["next", name]) for name in self.metric_names}
+
+    def episode(self, env: EnvBase, policy) -> tuple[float, float, dict[str, float]]:
+        """``(success, return, task metrics)`` of one episode of ``policy`` on ``env``."""
         td = env.rollout(1, policy)
-        return float(td["next", "success"].float().mean()), float(td["next", "reward"].sum())
+        metrics = {name: float(td["next", name].reshape(-1)[-1]) for name in self.metric_names}
+        return float(td["next", "success"].float().mean()), float(td["next", "reward"].sum()), metrics
+
+
+def _nanmean(values) -> float:
+    finite = values[~values.isnan()]
+    return float(finite.mean()) if finite.numel() else math.nan
 
 
 def make_step_training_env(name: str, seed: int | None = None, gsde_dims: tuple[int, int] | None = None,
@@ -84,6 +96,7 @@ class StepInteraction:
         task = make_task(cfg.env.name, **dict(cfg.env.task_kwargs))
         self.horizon = int(task.max_episode_steps)
         self.dt = float(task.dt)
+        self.metric_names = tuple(getattr(task, "episode_metrics", ()))
         #: gsde: (action dim, feature dim) of the noise matrix (features: the policy's last hidden layer)
         self.gsde_dims = ((int(task.action_space.shape[0]), int(cfg.policy.hidden[-1]))
                           if cfg.algorithm == "gsde" else None)
@@ -113,9 +126,16 @@ class StepInteraction:
         returns = batch["next", EPISODE_RETURN_KEY].reshape(done.shape)[done].mean()
         return batch.numel(), float(success), float(returns)
 
-    def episode(self, env: EnvBase, policy) -> tuple[float, float]:
+    def batch_metrics(self, batch: TensorDictBase) -> dict[str, float]:
+        """Mean of each task metric at the last steps of the episodes that ended in the batch."""
+        done = batch["next", "done"].squeeze(-1)
+        return {name: _nanmean(batch["next", name].reshape(done.shape)[done])
+                for name in self.metric_names}
+
+    def episode(self, env: EnvBase, policy) -> tuple[float, float, dict[str, float]]:
         td = env.rollout(self.horizon, policy)
-        return float(td[-1]["next", "is_success"]), float(td["next", "reward"].sum())
+        metrics = {name: float(td[-1]["next", name]) for name in self.metric_names}
+        return float(td[-1]["next", "is_success"]), float(td["next", "reward"].sum()), metrics
 
 
 def make_interaction(cfg: RunConfig) -> EpisodicInteraction | StepInteraction:

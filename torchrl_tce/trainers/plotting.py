@@ -23,41 +23,52 @@ def read_history(path: str | Path) -> list[dict]:
         return [{key: _number(value) for key, value in row.items()} for row in csv.DictReader(handle)]
 
 
+def metric_names(history: list[dict]) -> list[str]:
+    """The task metrics a history logs (``eval_<name>`` columns beside success and return)."""
+    names = []
+    for key in (history[0] if history else {}):
+        if key.startswith("eval_") and key not in ("eval_success", "eval_return"):
+            names.append(key[len("eval_"):])
+    return names
+
+
 def plot_runs(runs: Mapping[str, list[dict]], path: str | Path, title: str = "") -> Path:
-    """Success rate and return over env steps for each run (training batch: thin line,
-    deterministic evaluation: markers), one colour per run."""
+    """Success rate, return and the task's metrics (e.g. hopper jump's ``max_height``) over env
+    steps for each run (training batch: thin line, deterministic evaluation: markers), one
+    colour per run."""
     # a Figure of its own, not pyplot: the caller's backend (e.g. a notebook's) is left alone
     from matplotlib.figure import Figure
 
     path = Path(path)
-    fig = Figure(figsize=(11, 4))
-    ax_s, ax_r = fig.subplots(1, 2)
+    extra = metric_names(next(iter(runs.values()), []))
+    names = ["success", "return", *extra]
+    fig = Figure(figsize=(5.5 * len(names), 4))
+    axes = fig.subplots(1, len(names))
     for index, (label, history) in enumerate(runs.items()):
         colour = f"C{index}"
         prefix = f"{label}: " if label else ""
         steps = [row["env_steps"] for row in history]
-        ax_s.plot(steps, [row["train_success"] for row in history], color=colour, alpha=0.5,
-                  lw=1, label=f"{prefix}training episodes")
-        ax_r.plot(steps, [row["train_return"] for row in history], color=colour, alpha=0.5,
-                  lw=1, label=f"{prefix}training episodes")
         evals = [row for row in history if row.get("eval_success") is not None]
-        if evals:
-            eval_steps = [r["env_steps"] for r in evals]
-            ax_s.plot(eval_steps, [r["eval_success"] for r in evals], "o-", color=colour,
-                      label=f"{prefix}deterministic eval")
-            ax_r.plot(eval_steps, [r["eval_return"] for r in evals], "o-", color=colour,
-                      label=f"{prefix}deterministic eval")
-    return _save_success_return(fig, ax_s, ax_r, path, title, "")
+        for ax, name in zip(axes, names):
+            ax.plot(steps, [row.get(f"train_{name}") for row in history], color=colour,
+                    alpha=0.5, lw=1, label=f"{prefix}training episodes")
+            if evals:
+                ax.plot([r["env_steps"] for r in evals], [r.get(f"eval_{name}") for r in evals],
+                        "o-", color=colour, label=f"{prefix}deterministic eval")
+    for ax, name in zip(axes[2:], extra):
+        ax.set_ylabel(name)
+    return _save_success_return(fig, axes[0], axes[1], path, title, "", axes[2:])
 
 
-def _save_success_return(fig, ax_s, ax_r, path: Path, title: str, prefix: str) -> Path:
-    """Labels the success (0-1) and return axes over env steps and saves the figure."""
+def _save_success_return(fig, ax_s, ax_r, path: Path, title: str, prefix: str, more=()) -> Path:
+    """Labels the success (0-1) and return axes (and ``more`` axes) over env steps and saves
+    the figure."""
     from matplotlib.ticker import EngFormatter
 
     ax_s.set_ylim(-0.02, 1.02)
     ax_s.set_ylabel(f"{prefix}success rate")
     ax_r.set_ylabel(f"{prefix}episode return")
-    for ax in (ax_s, ax_r):
+    for ax in (ax_s, ax_r, *more):
         ax.set_xlabel("env steps")
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.grid(alpha=0.3)
