@@ -432,3 +432,30 @@ def test_segment_distribution_equals_pairwise_marginals(contiguous, shared):
                                      init_pos[:, None], init_vel[:, None])
     torch.testing.assert_close(dist.mean, mean)
     torch.testing.assert_close(dist.covariance_matrix, cov)
+
+
+def test_segments_before_the_delay_keep_a_parameter_free_gaussian():
+    """Table tennis rests 0.3 s before it moves: a segment there has zero covariance. Its
+    regularised Gaussian exists, its likelihood of the resting positions is the same for any
+    parameters (ratio 1, no gradient), and segments after the delay are unaffected."""
+    mp = ProDMP(**{**PRODMP_PRESETS["table_tennis"], "num_dof": 2}, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(0)
+    init_pos = torch.randn(2, generator=gen, dtype=torch.float64)
+    init_time, init_vel = torch.zeros((), dtype=torch.float64), torch.zeros(2, dtype=torch.float64)
+    times = torch.tensor([[0.08, 0.16], [0.4, 0.5]], dtype=torch.float64)  # inside / after the delay
+    scale = torch.eye(mp.num_params, dtype=torch.float64)
+    rest = mp.flatten_dof_major(init_pos.expand(2, 2))  # the positions while resting
+    values = []
+    for seed in (1, 2):
+        loc = torch.randn(mp.num_params, generator=torch.Generator().manual_seed(seed),
+                          dtype=torch.float64).requires_grad_()
+        dist = mp.segment_distribution(times, loc, scale, init_time, init_pos, init_vel)
+        assert torch.isfinite(dist.covariance_matrix).all()
+        inside = dist.log_prob(torch.stack([rest, dist.mean[1].detach()]))[0]
+        (grad,) = torch.autograd.grad(inside, loc)
+        assert torch.count_nonzero(grad) == 0
+        values.append(float(inside.detach()))
+        after_cov = dist.covariance_matrix[1]
+        expected = mp.marginal_distribution(times[1], loc, scale, init_time, init_pos, init_vel)
+        torch.testing.assert_close(after_cov, expected.covariance_matrix)
+    assert values[0] == pytest.approx(values[1], rel=1e-12)

@@ -1,4 +1,5 @@
-"""Episodic robot tasks: trajectory-tracking execution, box pushing, hopper jump and Meta-World.
+"""Episodic robot tasks: trajectory-tracking execution, box pushing, hopper jump, table
+tennis and Meta-World.
 
 Entry points: :func:`make_env` (TorchRL env, ``mode="episodic"`` or ``"step"``),
 :func:`make_task` (the step-based gymnasium task), :func:`list_tasks`.
@@ -10,7 +11,7 @@ Example:
     [('action', 'pos'), ('action', 'vel')]
 """
 
-from torchrl_tce.envs import box_pushing, hopper_jump  # noqa: F401,E402  (register the gymnasium ids)
+from torchrl_tce.envs import box_pushing, hopper_jump, table_tennis  # noqa: F401,E402  (register the gymnasium ids)
 from torchrl_tce.envs.episodic import STEP_INFO_KEYS, TrajectoryTrackingEnv
 from torchrl_tce.envs.make import (
     STEP_INFO_FLAGS,

@@ -54,6 +54,12 @@ class TrajectoryTrackingEnv(gym.Wrapper):
     - ``metrics``: ``{name: value}`` for each of the task's ``episode_metrics``, read from the
       last valid step's info (NaN for an episode that failed before or at that step).
 
+    Joint-limit penalty: for a task with ``desired_pos_bounds`` ``(low, high)``, the rewards from
+    the first step whose desired position leaves the bounds on are replaced by
+    ``-(mean(max(q_des - high, 0)) + mean(max(low - q_des, 0)))`` of each step's desired position
+    (0 for steps back inside the bounds); the simulation runs on. This is how the paper's TCE runs
+    treated invalid table tennis trajectories (``penalize_invalid=True``, the default).
+
     Event rewards: for a task with a ``reward_event`` (a boolean step-info entry), the rewards
     from the first step where it is True on are summed onto that step and the later steps get
     0 (``collect_event_rewards=True``, the default). The episode return is unchanged; a
@@ -71,6 +77,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         failure_penalty: reward of a failed episode's last step; defaults to the task's
             ``failure_penalty`` attribute, else :data:`DEFAULT_FAILURE_PENALTY`.
         collect_event_rewards: apply the event-reward remap of a task with a ``reward_event``.
+        penalize_invalid: apply the joint-limit penalty of a task with ``desired_pos_bounds``.
 
     Example:
         >>> import numpy as np
@@ -86,6 +93,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
     def __init__(
         self, task: gym.Env, failure_penalty: float | None = None,
         collect_event_rewards: bool = True,
+        penalize_invalid: bool = True,
     ) -> None:
         check_trackable(task)
         super().__init__(task)
@@ -106,6 +114,9 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         self.failure_penalty = float(failure_penalty)
         self.metric_names = tuple(getattr(task, "episode_metrics", ()))
         self.reward_event = getattr(task, "reward_event", None) if collect_event_rewards else None
+        bounds = getattr(task, "desired_pos_bounds", None) if penalize_invalid else None
+        self.desired_pos_bounds = None if bounds is None else tuple(
+            np.asarray(b, dtype=np.float64) for b in bounds)
         traj_box = gym.spaces.Box(-np.inf, np.inf, (self.horizon, self.num_dof), np.float64)
         self.action_space = gym.spaces.Dict({"pos": traj_box, "vel": traj_box})
         self.observation_space = gym.spaces.Box(
@@ -181,6 +192,8 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         if np.isfinite(pos).all() and np.isfinite(vel).all():
             length, unstable, last_info, event_step = self._track(pos, vel, out)
             invalid = bool(last_info.get("invalid_action", False))
+            if self.desired_pos_bounds is not None:
+                self._penalize_invalid(pos, out["step_reward"], length)
             if event_step is not None and event_step < length:
                 rewards = out["step_reward"]
                 rewards[event_step] = rewards[event_step:length].sum()
@@ -207,6 +220,14 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         context = out["step_obs"][length][self.context_mask]
         episode_return = float(out["step_reward"].sum())
         return context, episode_return, terminated, not terminated, info
+
+    def _penalize_invalid(self, pos: np.ndarray, rewards: np.ndarray, length: int) -> None:
+        low, high = self.desired_pos_bounds
+        penalty = (np.maximum(pos[:length] - high, 0.0).mean(-1)
+                   + np.maximum(low - pos[:length], 0.0).mean(-1))
+        outside = np.flatnonzero(penalty > 0)
+        if outside.size:
+            rewards[outside[0] : length] = -penalty[outside[0] :]
 
     def _reject(self, out: dict[str, np.ndarray]) -> tuple[int, bool, dict[str, Any]]:
         """A non-finite trajectory: a one-step, penalised episode without simulation."""

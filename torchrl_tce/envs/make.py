@@ -49,6 +49,15 @@ def _hopper_jump_factory(sparse: bool) -> Callable[..., gym.Env]:
     return factory
 
 
+def _table_tennis_factory(random_init: bool) -> Callable[..., gym.Env]:
+    def factory(**kwargs: Any) -> gym.Env:
+        from torchrl_tce.envs.table_tennis import TableTennisEnv
+
+        return TableTennisEnv(random_init=random_init, **kwargs)
+
+    return factory
+
+
 def _metaworld_factory(task_name: str) -> Callable[..., gym.Env]:
     def factory(**kwargs: Any) -> gym.Env:
         return MetaWorldTask(task_name, **kwargs)
@@ -65,6 +74,8 @@ def _registry() -> dict[str, Callable[..., gym.Env]]:
         tasks[f"metaworld/{name}"] = _metaworld_factory(name)
     tasks["hopper_jump"] = _hopper_jump_factory(sparse=False)
     tasks["hopper_jump_sparse"] = _hopper_jump_factory(sparse=True)
+    tasks["table_tennis_4d"] = _table_tennis_factory(random_init=False)
+    tasks["table_tennis_rnd_init"] = _table_tennis_factory(random_init=True)
     tasks["toy/point_mass"] = PointMassTask
     return tasks
 
@@ -199,6 +210,7 @@ def make_env(
     seed: int | None = None,
     failure_penalty: float | None = None,
     collect_event_rewards: bool = True,
+    penalize_invalid: bool = True,
     **task_kwargs: Any,
 ) -> EnvBase:
     """Build a TorchRL env for a task, episodic (one trajectory per step) or step-based.
@@ -215,6 +227,8 @@ def make_env(
             trajectories and unstable simulations.
         collect_event_rewards: episodic mode only: move the rewards from a task's reward event
             on onto the event's step (see :class:`TrajectoryTrackingEnv`).
+        penalize_invalid: episodic mode only: the joint-limit penalty of tasks with
+            ``desired_pos_bounds`` (see :class:`TrajectoryTrackingEnv`).
         **task_kwargs: passed to the task constructor.
 
     Raises:
@@ -229,14 +243,14 @@ def make_env(
     if mode == "step":
         if failure_penalty is not None:
             raise ValueError("failure_penalty applies to mode='episodic' only")
-        if not collect_event_rewards:
-            raise ValueError("collect_event_rewards applies to mode='episodic' only")
+        if not (collect_event_rewards and penalize_invalid):
+            raise ValueError("collect_event_rewards and penalize_invalid apply to mode='episodic' only")
         return make_step_env(name, device=device, seed=seed, **task_kwargs)
     if mode != "episodic":
         raise ValueError(f"mode must be 'episodic' or 'step', got {mode!r}")
     tracking = TrajectoryTrackingEnv(
         make_task(name, **task_kwargs), failure_penalty=failure_penalty,
-        collect_event_rewards=collect_event_rewards,
+        collect_event_rewards=collect_event_rewards, penalize_invalid=penalize_invalid,
     )
     env = EpisodicEnv(tracking, device=device)
     if seed is not None:

@@ -25,6 +25,8 @@ Optional attributes:
 - ``episode_metrics`` (tuple of str): step-info entries (floats) whose value at an episode's
   last step measures the episode (e.g. hopper jump's ``"max_height"``); the envs expose them and
   the trainers log them next to the success rate.
+- ``desired_pos_bounds`` (pair of arrays [D]): limits of the desired positions; the episodic
+  execution penalises the steps of a trajectory from its first step outside them on.
 - ``reward_event`` (str): a boolean step-info entry marking an event (e.g. hopper jump's
   ``"has_left_floor"``); the episodic execution moves the rewards from the event's first step on
   onto that step (see :class:`~torchrl_tce.envs.episodic.TrajectoryTrackingEnv`).

@@ -11,6 +11,9 @@ from torch.distributions import MultivariateNormal
 from torchrl_tce.modules.prodmp.basis import NormalizedRBFBasis, ProDMPBasis
 from torchrl_tce.modules.prodmp.phase import ExpDecayPhase
 
+#: variance floor (rad^2) of the covariance regularisation: see :meth:`ProDMP._gaussian`
+DEGENERATE_VARIANCE = 1e-12
+
 
 class LinearMap(NamedTuple):
     """Affine map from ProDMP parameters to trajectory values: ``y[..., t, d] = H[..., t, :] @ w_d + c[..., t, d]``.
@@ -501,10 +504,13 @@ class ProDMP(nn.Module):
         return (block * d * d + dof[:, None] * d + dof[None, :]).flatten()
 
     def _gaussian(self, mean: torch.Tensor, cov: torch.Tensor, reg: float) -> MultivariateNormal:
-        """MultivariateNormal with ``reg * max(diag)`` (detached) added to the covariance diagonal."""
+        """MultivariateNormal with ``reg * max(max(diag), 1e-12)`` (detached) added to the
+        covariance diagonal. The floor gives a Gaussian to segments the parameters cannot move
+        (times before the delay, where the covariance is 0); their likelihood then does not
+        depend on the parameters, so their ratio is 1."""
         if reg > 0:
             diag = cov.diagonal(dim1=-2, dim2=-1)
-            diag.add_(reg * diag.detach().amax(-1, keepdim=True))
+            diag.add_(reg * diag.detach().amax(-1, keepdim=True).clamp_min(DEGENERATE_VARIANCE))
         chol, info = torch.linalg.cholesky_ex(cov)
         if self.validate_args and bool((info > 0).any()):
             raise ValueError(

@@ -1,0 +1,239 @@
+"""Table tennis 4D: the model's facts, replays of the original task (fixture recorded by
+scripts/reference/record_table_tennis.py: 16 episodes of random MP parameters and 4 whose
+parameters hit the ball), the episodic layer's joint-limit penalty and hit-reward collection, and
+the env contracts.
+
+Replay bounds, the tightest that hold, with the measured worst case:
+
+* until the ball first touches the arm (a link or the paddle; never, in 12 of the 20 episodes),
+  the arm joints and the ball agree to 1e-6 (float32 storage; measured 1.2e-7) and the rewards
+  to 1e-6;
+* the ball's flight over the first 0.5 s agrees to 1e-6 in all 20 (the issue asks 2 cm);
+* the original's link collision shapes are convex meshes, here their bounding boxes (see the
+  model's docstring): after a ball-link contact the episodes part (measured up to 2.8 m of ball
+  position and 0.2 rad of joints), and one of the 4 hitting episodes touches a box before the
+  paddle and misses;
+* the 3 other hitting episodes hit at the original's step; after the hit the ball stays within
+  0.33 m (4.5 and 8.5 mm in two of them), the returns agree to 1e-3, the joints to 0.05 rad.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_tce.envs import make_env
+from torchrl_tce.envs.episodic import TrajectoryTrackingEnv
+from torchrl_tce.envs.table_tennis import TABLE_TENNIS_ENV_IDS, TableTennisEnv, serve_is_valid
+from torchrl_tce.envs.table_tennis.model import JOINT_POS_HIGH, JOINT_POS_LOW
+
+FIXTURE = Path(__file__).parent / "fixtures" / "table_tennis_original.npz"
+# measured on the original's compiled model (MuJoCo 2.3.3): links 1-7 and the paddle
+ORIGINAL_MASSES = [5.0, 3.87494, 2.20228, 0.500168, 1.05376, 0.517974, 0.0828613, 0.28483641777725227]
+
+
+@pytest.fixture(scope="module")
+def original() -> dict[str, np.ndarray]:
+    with np.load(FIXTURE) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _replay(env: TableTennisEnv, rec, i: int) -> dict:
+    env.reset(seed=int(rec["seed"][i]))
+    np.testing.assert_array_equal(env.data.qpos, rec["init_qpos"][i])
+    links = {g for g in range(env.model.ngeom) if "_collision_" in env.model.geom(g).name}
+    ball = env.model.geom("ball").id
+    out = {"arm": [], "ball": [], "reward": [], "link_contact": None, "hit_step": None}
+    for t in range(350):
+        obs, reward, terminated, truncated, info = env.step(
+            env.tracking_action(rec["des_pos"][i, t], rec["des_vel"][i, t]))
+        assert not truncated
+        out["arm"].append(obs[:7])
+        out["ball"].append(obs[14:17])
+        out["reward"].append(reward)
+        pairs = [{int(c.geom1), int(c.geom2)} for c in env.data.contact[: env.data.ncon]]
+        if out["link_contact"] is None and any(ball in p and p & links for p in pairs):
+            out["link_contact"] = t
+        if out["hit_step"] is None and info["hit_ball"]:
+            out["hit_step"] = t
+        if terminated:
+            break
+    out["info"] = info
+    return {k: np.array(v) if isinstance(v, list) else v for k, v in out.items()}
+
+
+def test_model_matches_the_original_facts() -> None:
+    env = TableTennisEnv()
+    m = env.model
+    np.testing.assert_allclose(m.body_mass[4:12], ORIGINAL_MASSES, rtol=1e-12)
+    assert m.opt.timestep == pytest.approx(0.002) and env.frame_skip == 4 and env.dt == pytest.approx(0.008)
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER and m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    np.testing.assert_allclose(m.dof_damping[:7], [1.98, 0.55, 1.65, 0.88, 0.55, 0.11, 0.11])
+    np.testing.assert_allclose(m.dof_armature, 0.0)
+    np.testing.assert_allclose(m.actuator_gear[:, 0], [150, 125, 40, 60, 5, 5, 2])
+    np.testing.assert_allclose(m.jnt_range[:7], np.stack([JOINT_POS_LOW, JOINT_POS_HIGH], 1))
+    ball = m.geom("ball")
+    assert float(m.body_mass[m.body("ball").id]) == pytest.approx(0.1) and int(ball.priority[0]) == 1
+    np.testing.assert_allclose(ball.solref, [0.1, 0.03])
+    np.testing.assert_allclose(m.geom("bat").solimp[:3], [1, 1, 0])
+
+
+def test_replays_match_the_original(original) -> None:
+    env = TableTennisEnv()
+    exact, link_contacts, hits = 0, 0, 0
+    for i in range(len(original["seed"])):
+        run = _replay(env, original, i)
+        n = min(len(run["arm"]), int(original["length"][i]))
+        ball_ref, arm_ref = original["ball_pos"][i], original["arm_qpos"][i]
+        np.testing.assert_allclose(run["ball"][:62], ball_ref[:62], atol=1e-6)  # the first 0.5 s
+        # exact up to the first contact of the ball with the arm (a link or the paddle)
+        contacts = [t for t in (run["link_contact"], run["hit_step"]) if t is not None]
+        clean = min(contacts) if contacts else n
+        np.testing.assert_allclose(run["arm"][:clean], arm_ref[:clean], atol=1e-6)
+        np.testing.assert_allclose(run["ball"][:clean], ball_ref[:clean], atol=1e-6)
+        np.testing.assert_allclose(run["reward"][:clean], original["step_reward"][i][:clean], atol=1e-6)
+        if run["link_contact"] is not None:
+            link_contacts += 1
+            continue
+        if original["hit_ball"][i]:
+            hits += 1
+            assert run["info"]["hit_ball"]
+            assert abs(len(run["arm"]) - original["length"][i]) <= 2
+            assert run["reward"].sum() == pytest.approx(original["episode_return"][i], abs=1e-3)
+            np.testing.assert_allclose(run["arm"][:n], arm_ref[:n], atol=0.05)
+            np.testing.assert_allclose(run["ball"][:n], ball_ref[:n], atol=0.35)
+        else:
+            exact += 1
+            assert len(run["arm"]) == original["length"][i]
+            assert run["info"]["land_dist_error"] == pytest.approx(original["land_dist_error"][i], abs=1e-6)
+    assert (exact, hits, link_contacts) == (12, 3, 5)
+
+
+def test_serve_check_agrees_with_the_simulated_flight() -> None:
+    """Valid serves land on the robot's half of the table; the check's rejections do not."""
+    env = TableTennisEnv()
+    m, d = env.model, env.data
+    rng = np.random.default_rng(0)
+    results = {True: [], False: []}
+    for _ in range(60):
+        state = np.array([rng.uniform(-1.0, -0.2), rng.uniform(-0.65, 0.65), 1.75, 2.5, 0, 0.5])
+        mujoco.mj_resetData(m, d)
+        d.qpos[:7] = [1.5, 0, 0, 0, 0, 0, 0]  # arm swung out of the way
+        d.qpos[7:10], d.qvel[7:10] = state[:3], state[3:]
+        mujoco.mj_forward(m, d)
+        table, ball = m.geom("table_tennis_table").id, m.geom("ball").id
+        landing = None
+        for _ in range(1500):
+            mujoco.mj_step(m, d)
+            if any({int(c.geom1), int(c.geom2)} == {table, ball} for c in d.contact[: d.ncon]):
+                landing = d.xpos[m.body("ball").id].copy()
+                break
+        on_robot_half = landing is not None and 0.0 < landing[0] < 1.37 and abs(landing[1]) < 0.7625
+        results[serve_is_valid(state)].append(on_robot_half)
+    assert len(results[True]) > 10 and all(results[True])
+    assert len(results[False]) > 5
+
+
+def test_invalid_steps_are_penalised_from_the_first_one_on() -> None:
+    env = TrajectoryTrackingEnv(TableTennisEnv())
+    plain = TrajectoryTrackingEnv(TableTennisEnv(), penalize_invalid=False)
+    pos = np.tile([0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 1.5], (350, 1))
+    pos[100:110, 1] = 2.3  # 0.3 rad past the shoulder pitch limit for 10 steps
+    vel = np.zeros_like(pos)
+    env.reset(seed=5)
+    plain.reset(seed=5)
+    _, _, _, _, info = env.step({"pos": pos, "vel": vel})
+    _, _, _, _, plain_info = plain.step({"pos": pos, "vel": vel})
+    length = info["episode_length"]
+    assert length == plain_info["episode_length"] > 110
+    rewards, plain_rewards = info["step_reward"], plain_info["step_reward"]
+    np.testing.assert_array_equal(rewards[:100], plain_rewards[:100])
+    np.testing.assert_allclose(rewards[100:110], -0.3 / 7)
+    np.testing.assert_array_equal(rewards[110:length], 0.0)  # back within the limits: 0, sticky
+    assert plain_rewards[length - 1] > 0  # the game's own end reward, replaced above
+
+
+def test_hit_rewards_are_collected_on_the_hit_step(original) -> None:
+    i = int(np.flatnonzero(original["hit_ball"])[1])
+    env = TrajectoryTrackingEnv(TableTennisEnv())
+    env.reset(seed=int(original["seed"][i]))
+    pos, vel = original["des_pos"][i].astype(float), original["des_vel"][i].astype(float)
+    _, ret, terminated, _, info = env.step({"pos": pos, "vel": vel})
+    run = _replay(TableTennisEnv(), original, i)
+    hit = run["hit_step"]
+    assert terminated
+    rewards = info["step_reward"]
+    assert rewards[hit] == pytest.approx(run["reward"][hit:].sum())
+    assert not rewards[hit + 1:].any() and not rewards[:hit].any()
+    assert ret == pytest.approx(run["reward"].sum())
+    assert info["metrics"]["hit_ball"] == 1.0
+
+
+def test_gymnasium_and_torchrl_contracts() -> None:
+    assert set(TABLE_TENNIS_ENV_IDS) == {"torchrl_tce/TableTennis4D-v0", "torchrl_tce/TableTennisRndInit-v0"}
+    for env_id, random_init in zip(TABLE_TENNIS_ENV_IDS, (False, True)):
+        made = gym.make(env_id)
+        assert made.unwrapped.random_init == random_init and made.spec.max_episode_steps == 350
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # infinite observation bounds are intended
+            check_env(made.unwrapped, skip_render_check=True)
+        made.close()
+    for mode in ("episodic", "step"):
+        check_env_specs(make_env("table_tennis_rnd_init", mode=mode))
+    fixed, perturbed = TableTennisEnv(), TableTennisEnv(random_init=True)
+    starts = []
+    for seed in range(20):
+        obs_fixed, _ = fixed.reset(seed=seed)
+        obs, _ = perturbed.reset(seed=seed)
+        np.testing.assert_array_equal(obs[14:], obs_fixed[14:])  # same serve and goal
+        np.testing.assert_array_equal(obs_fixed[:7], [0, 0, 0, 1.5, 0, 0, 1.5])
+        starts.append(obs[:7])
+        assert -1.0 <= obs[14] <= -0.2 and -1.0 <= obs[17] <= -0.2 and abs(obs[18]) <= 0.65
+    offsets = np.abs(np.array(starts) - [0, 0, 0, 1.5, 0, 0, 1.5])
+    widths = JOINT_POS_HIGH - JOINT_POS_LOW
+    assert bool((offsets <= 0.1 * widths + 1e-12).all()) and bool((offsets.max(0) > 0.05 * widths).all())
+    np.testing.assert_array_equal(fixed.context_mask.nonzero()[0], [14, 15, 17, 18])
+    _, reward, terminated, _, info = fixed.step(np.full(7, np.nan))
+    assert terminated and info["invalid_action"] and reward == -25.0
+
+
+def test_rgb_array_rendering_offscreen() -> None:
+    script = textwrap.dedent(
+        """
+        import numpy as np
+        from torchrl_tce.envs.table_tennis import TableTennisEnv
+        env = TableTennisEnv(render_mode="rgb_array", width=96, height=64)
+        env.reset(seed=0)
+        a = env.render()
+        for _ in range(40):
+            env.step(np.ones(7))
+        b = env.render()
+        env.close()
+        assert a.shape == (64, 96, 3) and a.dtype == np.uint8, (a.shape, a.dtype)
+        assert a.std() > 10.0, a.std()
+        assert np.abs(a.astype(int) - b.astype(int)).sum() > 1000
+        print("RENDER_OK")
+        """
+    )
+    failures = []
+    for backend in ("egl", "osmesa"):
+        env_vars = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+        proc = subprocess.run([sys.executable, "-c", script], env=env_vars, capture_output=True,
+                              text=True, timeout=240)
+        if "RENDER_OK" in proc.stdout:
+            return
+        if "AssertionError" in proc.stderr:
+            pytest.fail(f"rendering with MUJOCO_GL={backend} gave a wrong image:\n{proc.stderr}")
+        failures.append(f"{backend}: {proc.stderr.strip().splitlines()[-1:]}")
+    pytest.skip(f"no offscreen GL backend: {failures}")
