@@ -12,6 +12,7 @@ def make_reference(config: dict, dtype=torch.float64):
 
     phase = ExpDecayPhaseGenerator(
         tau=config["tau"], delay=config.get("delay", 0.0), alpha_phase=config.get("alpha_phase", 3.0),
+        learn_tau=config.get("learn_tau", False), learn_delay=config.get("learn_delay", False),
         dtype=dtype,
     )
     basis = ProDMPBasisGenerator(

@@ -459,3 +459,53 @@ def test_segments_before_the_delay_keep_a_parameter_free_gaussian():
         expected = mp.marginal_distribution(times[1], loc, scale, init_time, init_pos, init_vel)
         torch.testing.assert_close(after_cov, expected.covariance_matrix)
     assert values[0] == pytest.approx(values[1], rel=1e-12)
+
+
+@pytest.mark.parametrize("learn", [(True, False), (False, True), (True, True)])
+def test_learned_duration_and_delay_match_the_reference(learn):
+    """Table tennis as fancy_gym runs it: tau and delay are the first parameters."""
+    learn_tau, learn_delay = learn
+    config = {**PRODMP_PRESETS["table_tennis"], "num_dof": 3, "tau": 0.8, "delay": 0.1,
+              "learn_tau": learn_tau, "learn_delay": learn_delay}
+    ours, ref = make(config), make_reference(config)
+    assert ours.num_params == 3 * 4 + learn_tau + learn_delay
+    gen = torch.Generator().manual_seed(3)
+    params = torch.randn(4, ours.num_params, generator=gen, dtype=F64)
+    timing = []
+    if learn_tau:
+        timing.append(torch.tensor([0.8, 1.0, 1.3, 1.5], dtype=F64))
+    if learn_delay:
+        timing.append(torch.tensor([0.05, 0.1, 0.15, 0.0], dtype=F64))
+    params[:, : len(timing)] = torch.stack(timing, -1)
+    init_time = torch.zeros(4, dtype=F64)
+    init_pos = torch.randn(4, 3, generator=gen, dtype=F64)
+    init_vel = torch.zeros(4, 3, dtype=F64)
+    times = ours.control_times(init_time, 300)
+    pos, vel = ours.trajectory(params, init_time, init_pos, init_vel, times)
+    ref.update_inputs(times=times, params=params, init_time=init_time, init_pos=init_pos,
+                      init_vel=init_vel)
+    torch.testing.assert_close(pos, ref.get_traj_pos(), rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(vel, ref.get_traj_vel(), rtol=1e-9, atol=1e-8)
+    # sample 0's timing held fixed (its tau is the grid's) gives sample 0's trajectory
+    fixed = make(config, learn_tau=False, learn_delay=False,
+                 delay=float(params[0, int(learn_tau)]) if learn_delay else 0.1)
+    shape = params[:1, len(timing):]
+    fixed_pos, fixed_vel = fixed.trajectory(shape, init_time[:1], init_pos[:1], init_vel[:1], times[:1])
+    torch.testing.assert_close(fixed_pos, pos[:1], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(fixed_vel, vel[:1], rtol=1e-12, atol=1e-12)
+
+
+def test_learned_timing_is_checked():
+    mp = make({**PRODMP_PRESETS["table_tennis"], "learn_tau": True, "learn_delay": True})
+    params = torch.zeros(1, mp.num_params, dtype=F64)
+    params[0, 0], params[0, 1] = 1.0, -0.1
+    zeros = torch.zeros(1, 7, dtype=F64)
+    t0 = torch.zeros(1, dtype=F64)
+    with pytest.raises(ValueError, match="delay must be >= 0"):
+        mp.trajectory(params, t0, zeros, zeros, mp.control_times(t0, 10))
+    params[0, 0], params[0, 1] = 0.0, 0.1
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        mp.trajectory(params, t0, zeros, zeros, mp.control_times(t0, 10))
+    with pytest.raises(ValueError, match="not linear in the parameters"):
+        mp.marginal_mean_cov(mp.control_times(t0, 10), params, torch.eye(mp.num_params, dtype=F64),
+                             t0, zeros, zeros)

@@ -99,6 +99,13 @@ class ProDMP(nn.Module):
         relative_goal: the goal parameter is an offset from ``init_pos``.
         disable_goal: the goal parameter is fixed to zero (to ``init_pos`` with ``relative_goal``).
         disable_weights: the weights are fixed to zero.
+        learn_tau: the duration scale is a parameter: the first entry of every parameter
+            vector (> 0; ``tau`` above then only sets the grid resolution, use the smallest
+            value expected).
+        learn_delay: the delay is a parameter: the entry after the duration (or the first)
+            (>= 0). With a learned duration or delay the trajectory is no longer linear in the
+            parameters: :meth:`trajectory` takes them, the Gaussian marginals (TCE's segment
+            likelihood) do not.
         dt: control time step (sets the grid resolution).
         precompute_length: extent of the grid in scaled time; later times are an error.
         dtype, device: of the precomputed tables; inputs must have the same dtype.
@@ -131,6 +138,8 @@ class ProDMP(nn.Module):
         relative_goal: bool = False,
         disable_goal: bool = False,
         disable_weights: bool = False,
+        learn_tau: bool = False,
+        learn_delay: bool = False,
         dt: float = 0.01,
         precompute_length: float = 6.0,
         dtype: torch.dtype = torch.float32,
@@ -157,6 +166,9 @@ class ProDMP(nn.Module):
         self.relative_goal = bool(relative_goal)
         self.disable_goal = bool(disable_goal)
         self.disable_weights = bool(disable_weights)
+        self.learn_tau = bool(learn_tau)
+        self.learn_delay = bool(learn_delay)
+        self.num_timing_params = int(self.learn_tau) + int(self.learn_delay)
         self.precompute_length = float(precompute_length)
         self.validate_args = validate_args
         self._grid_step = grid.step
@@ -183,8 +195,18 @@ class ProDMP(nn.Module):
 
     @property
     def num_params(self) -> int:
-        """Total number of parameters ``D * G``."""
-        return self.num_dof * self.params_per_dof
+        """Total number of parameters: the learned timing (0-2) then ``D * G``."""
+        return self.num_timing_params + self.num_dof * self.params_per_dof
+
+    def split_timing(self, params: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
+        """``(tau, delay, shape parameters)`` of ``params`` ``[*, P]``; ``None`` for a timing that
+        is not learned (the constructor's value holds)."""
+        index, tau, delay = 0, None, None
+        if self.learn_tau:
+            tau, index = params[..., 0], 1
+        if self.learn_delay:
+            delay, index = params[..., index], index + 1
+        return tau, delay, params[..., index:]
 
     @property
     def dtype(self) -> torch.dtype:
@@ -217,7 +239,21 @@ class ProDMP(nn.Module):
         if not torch.isfinite(value.sum()) and not torch.isfinite(value).all():
             raise ValueError(f"{name} contains non-finite values (nan or inf)")
 
-    def _check_boundary(self, init_time, init_pos, init_vel) -> None:
+    def _check_timing(self, tau, delay) -> None:
+        if tau is not None and not bool((tau > 0).all()):
+            raise ValueError(f"the learned duration tau must be > 0, got min {float(tau.min()):.6g}")
+        if delay is not None and not bool((delay >= 0).all()):
+            raise ValueError(f"the learned delay must be >= 0, got min {float(delay.min()):.6g}")
+
+    def _check_linear(self) -> None:
+        if self.num_timing_params:
+            raise ValueError(
+                "with a learned duration or delay (learn_tau / learn_delay) the trajectory is not "
+                "linear in the parameters: its Gaussian marginals (TCE's segment likelihood) are "
+                "not available; sample parameters and call trajectory() instead"
+            )
+
+    def _check_boundary(self, init_time, init_pos, init_vel, delay=None) -> None:
         for name, value in (("init_time", init_time), ("init_pos", init_pos), ("init_vel", init_vel)):
             self._check_tensor(name, value)
         for name, value in (("init_pos", init_pos), ("init_vel", init_vel)):
@@ -232,12 +268,13 @@ class ProDMP(nn.Module):
                 f"init_time {tuple(init_time.shape)}, init_pos {tuple(init_pos.shape)} and init_vel "
                 f"{tuple(init_vel.shape)} have incompatible batch shapes"
             ) from err
-        if self.phase.delay > 0:
-            waiting = (init_time < self.phase.delay).unsqueeze(-1)
+        delay = self.phase.delay if delay is None else delay
+        if isinstance(delay, torch.Tensor) or delay > 0:
+            waiting = (init_time < delay).unsqueeze(-1)
             if bool((waiting & (init_vel != 0)).any()):
                 raise ValueError(
-                    f"init_vel must be zero where init_time < delay ({self.phase.delay}): the "
-                    "movement rests until the delay has passed"
+                    "init_vel must be zero where init_time < delay: the movement rests until the "
+                    "delay has passed"
                 )
 
     def _check_params(self, name: str, params: torch.Tensor) -> None:
@@ -260,9 +297,16 @@ class ProDMP(nn.Module):
             raise ValueError(f"reg must be >= 0, got {reg}")
 
     # ------------------------------------------------------------------ maths
-    def _interpolate(self, times: torch.Tensor) -> torch.Tensor:
-        """Grid functions at ``times`` ``[*]`` -> ``[*, C]`` by linear interpolation."""
-        scaled = self.phase.scaled_time(times)
+    def _interpolate(self, times: torch.Tensor, tau: torch.Tensor | None = None,
+                     delay: torch.Tensor | None = None) -> torch.Tensor:
+        """Grid functions at ``times`` ``[*, T]`` -> ``[*, T, C]`` by linear interpolation
+        (``tau``, ``delay``: per-sample timing ``[*]``, else the constructor's)."""
+        if tau is None and delay is None:
+            scaled = self.phase.scaled_time(times)
+        else:
+            tau = self.phase.tau if tau is None else tau.unsqueeze(-1)
+            delay = self.phase.delay if delay is None else delay.unsqueeze(-1)
+            scaled = torch.clamp((times - delay) / tau, min=0.0)
         index = scaled / self._grid_step
         last = self.table.shape[0] - 1
         if self.validate_args and bool((index > last + 1e-6).any()):
@@ -282,6 +326,8 @@ class ProDMP(nn.Module):
         init_pos: torch.Tensor,
         init_vel: torch.Tensor,
         derivative: bool = False,
+        tau: torch.Tensor | None = None,
+        delay: torch.Tensor | None = None,
     ) -> LinearMap:
         """Affine map parameters -> positions (or velocities with ``derivative=True``).
 
@@ -290,17 +336,21 @@ class ProDMP(nn.Module):
             init_time: ``[*]`` boundary time ``t0``.
             init_pos, init_vel: ``[*, D]`` position and velocity at ``t0``.
             derivative: return the map of velocities instead of positions.
+            tau, delay: ``[*]`` per-sample timing (learned timing, see :meth:`split_timing`);
+                the map is then one of the shape parameters only.
 
         Returns:
             :class:`LinearMap` with ``basis`` ``[*, T, G]`` and ``offset`` ``[*, T, D]``.
         """
         if self.validate_args:
             self._check_tensor("times", times)
-            self._check_boundary(init_time, init_pos, init_vel)
+            self._check_boundary(init_time, init_pos, init_vel, delay)
+            self._check_timing(tau, delay)
             if times.ndim < 1:
                 raise ValueError(f"times must have shape [*, T], got {tuple(times.shape)}")
-        values = self._interpolate(times)  # [*, T, C]
-        start = self._interpolate(init_time.unsqueeze(-1))  # [*, 1, C]
+        values = self._interpolate(times, tau, delay)  # [*, T, C]
+        start = self._interpolate(init_time.unsqueeze(-1), tau, delay)  # [*, 1, C]
+        scale = self.tau if tau is None else tau[..., None, None]
         y1, y2, dy1, dy2 = values[..., 0], values[..., 1], values[..., 2], values[..., 3]
         y1_0, y2_0, dy1_0, dy2_0 = start[..., 0], start[..., 1], start[..., 2], start[..., 3]
         det = y1_0 * dy2_0 - y2_0 * dy1_0
@@ -317,13 +367,13 @@ class ProDMP(nn.Module):
             phi = values[..., 4 : 4 + ncol]
         basis = phi - xi1.unsqueeze(-1) * phi0 - xi2.unsqueeze(-1) * dphi0  # [*, T, B+1]
         offset = xi1.unsqueeze(-1) * init_pos.unsqueeze(-2) + xi2.unsqueeze(-1) * (
-            self.tau * init_vel.unsqueeze(-2)
+            scale * init_vel.unsqueeze(-2)
         )
         if self.relative_goal:
             offset = offset + basis[..., -1:] * init_pos.unsqueeze(-2)
         basis = basis[..., self.active_columns] * self.active_scale
         if derivative:
-            basis, offset = basis / self.tau, offset / self.tau
+            basis, offset = basis / scale, offset / scale
         return LinearMap(basis, offset)
 
     def trajectory(
@@ -337,8 +387,10 @@ class ProDMP(nn.Module):
         """Positions and velocities ``[*, T, D]`` for parameters ``[*, P]`` at ``times`` ``[*, T]``."""
         if self.validate_args:
             self._check_params("params", params)
-        pos = self.linear_map(times, init_time, init_pos, init_vel).apply(params)
-        vel = self.linear_map(times, init_time, init_pos, init_vel, derivative=True).apply(params)
+        tau, delay, shape = self.split_timing(params)
+        pos = self.linear_map(times, init_time, init_pos, init_vel, tau=tau, delay=delay).apply(shape)
+        vel = self.linear_map(times, init_time, init_pos, init_vel, derivative=True, tau=tau,
+                              delay=delay).apply(shape)
         return pos, vel
 
     def marginal_mean_cov(
@@ -358,6 +410,7 @@ class ProDMP(nn.Module):
         (``[d0(t_1), .., d0(t_M), d1(t_1), ..]``, see :meth:`flatten_dof_major`). Only this small
         covariance is formed. ``scale_tril`` is ``[*, P, P]`` or ``[P, P]`` shared by the batch.
         """
+        self._check_linear()
         if self.validate_args:
             self._check_gaussian(loc, scale_tril)
         lmap = self.linear_map(times, init_time, init_pos, init_vel, derivative=derivative)
@@ -447,6 +500,7 @@ class ProDMP(nn.Module):
         Computed once, it serves any number of Gaussians over the same segments
         (:meth:`segment_distribution_from`), e.g. the policy epochs of one iteration.
         """
+        self._check_linear()
         if segment_times.ndim < 2 or segment_times.shape[-1] != 2:
             raise ValueError(f"segment_times must have shape [*, K, 2], got {tuple(segment_times.shape)}")
         num_segments = segment_times.shape[-2]
@@ -471,6 +525,7 @@ class ProDMP(nn.Module):
         self, basis: SegmentBasis, loc: torch.Tensor, scale_tril: torch.Tensor, reg: float = 1e-4
     ) -> MultivariateNormal:
         """:meth:`segment_distribution` from a precomputed :meth:`segment_basis`."""
+        self._check_linear()
         if self.validate_args:
             self._check_gaussian(loc, scale_tril, reg)
         start, end = basis.boundary_slices()
