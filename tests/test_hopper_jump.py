@@ -255,3 +255,14 @@ def test_training_logs_the_jump_measures(tmp_path) -> None:
     measured = trainer.evaluate_episodes(episodes=2, seed=cfg.eval.final_seed)
     assert final["max_height"] == pytest.approx(measured["max_height"])
     assert final["goal_dist"] == pytest.approx(measured["goal_dist"])
+
+
+def test_a_failed_episode_reports_no_measure() -> None:
+    """A non-finite trajectory is not simulated: its measures are NaN, not the reset's values."""
+    env = make_env("hopper_jump_sparse", seed=2)
+    td = env.reset()
+    td["action", "pos"] = torch.full((250, 3), float("nan"))
+    td["action", "vel"] = torch.zeros(250, 3)
+    out = env.step(td)
+    assert bool(out["next", "invalid_action"]) and float(out["next", "reward"]) == -50.0
+    assert torch.isnan(out["next", "max_height"]).all() and torch.isnan(out["next", "goal_dist"]).all()
