@@ -179,3 +179,27 @@ def test_sweep_analyzes_its_runs_into_a_smoothness_table(tmp_path):
     assert aggregate_main([str(sweep.root), "--resamples", "100"]) == 0
     table = (sweep.root / "smoothness.md").read_text().splitlines()
     assert table[0].startswith("| method | runs | mean_squared_jerk") and table[2].startswith("| tce_point_mass | 1 |")
+
+
+def test_results_table_carries_the_task_metrics(tmp_path):
+    """A task with episode measures (hopper jump) gets them as columns of results.csv."""
+    import json
+    from types import SimpleNamespace
+
+    from torchrl_tce.experiments.sweep import RunSpec, _result, write_tables
+
+    rows = []
+    for seed, height in ((0, 1.61), (1, 1.72)):
+        run_dir = tmp_path / f"run{seed}"
+        run_dir.mkdir()
+        (run_dir / "final_eval.json").write_text(json.dumps(
+            {"env": "hopper_jump_sparse", "algorithm": "tce", "seed": seed, "env_steps": 100, "iteration": 1,
+             "episodes": 2, "eval_seed": 777, "success": 0.0, "return": 5.0, "max_height": height,
+             "goal_dist": 0.3}))
+        rows.append(_result(RunSpec("configs/tce_hopper_jump_sparse.yaml", "hopper_jump_sparse", seed, run_dir,
+                                    "tce"), "done", 1.0))
+    results, _ = write_tables(SimpleNamespace(root=tmp_path), rows)
+    with open(results, newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert [float(r["max_height"]) for r in table] == [1.61, 1.72]
+    assert {"goal_dist", "success", "return"} <= set(table[0])

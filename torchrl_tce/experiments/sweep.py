@@ -183,6 +183,8 @@ def _result(run: RunSpec, status: str, wall: float) -> dict:
     if run.finished:
         final = json.loads((run.run_dir / "final_eval.json").read_text())
         row.update(env_steps=final["env_steps"], success=final["success"], **{"return": final["return"]})
+        known = {"env", "algorithm", "seed", "env_steps", "iteration", "episodes", "eval_seed", "success", "return"}
+        row.update({key: value for key, value in final.items() if key not in known})  # task metrics
     return row
 
 
@@ -197,7 +199,9 @@ def _csv(rows: list[dict], fields: list[str]) -> str:
 def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
     """``results.csv`` (one row per run) and ``histories.csv`` (every history row of every run
     with its config, task and seed), both written atomically."""
-    results = write_text_atomic(_csv(rows, RESULT_FIELDS), sweep.root / "results.csv")
+    fields = list(RESULT_FIELDS)  # then the task metrics of the final evaluations (e.g. max_height)
+    fields += sorted({key for row in rows for key in row} - set(fields))
+    results = write_text_atomic(_csv(rows, fields), sweep.root / "results.csv")
     history_rows, fields = [], ["config", "task", "seed"]
     for row in rows:
         path = Path(row["run_dir"]) / "history.csv"
