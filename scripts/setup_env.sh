@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Creates (once) the project's virtual environment in .venv and installs the package with its
-# dev extras. torch is installed only when missing; TORCH_SPEC chooses the build
+# dev and ray extras. torch is installed only when missing; TORCH_SPEC chooses the build
 # (default: the CPU wheel torch==2.13.0).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -16,6 +16,6 @@ if ! "$py" -c "import torch" >/dev/null 2>&1; then
 fi
 stamp="$venv/.tce-installed"
 if [ ! -f "$stamp" ] || [ "$root/pyproject.toml" -nt "$stamp" ]; then
-    "$py" -m pip install -q -e "$root[dev]"
+    "$py" -m pip install -q -e "$root[dev,ray]"
     touch "$stamp"
 fi

@@ -134,10 +134,20 @@ def test_default_initialisation_is_unchanged(tmp_path):
     ("policy.init=xavier", "policy.init"),
     ("critic.init=kaiming", "critic.init"),
     ("policy.activation=leakyrelu", "policy.activation"),
+    ("env.backend=dask", "env.backend"),
+    ("env.ray.num_collectors=0", "env.ray.num_collectors"),
+    ("env.ray.cpus_per_collector=0", "env.ray.cpus_per_collector"),
+    ("env.ray.workers_per_collector=0", "env.ray.workers_per_collector"),
 ])
 def test_bad_values_name_the_field(tmp_path, override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         config(tmp_path, override)
+
+
+def test_ray_batches_must_split_over_the_remote_envs(tmp_path):
+    with pytest.raises(ConfigError, match=r"train\.episodes_per_iter.*env\.ray\.num_collectors x"):
+        load_config("configs/tce_point_mass.yaml", ["env.backend=ray", "env.ray.num_collectors=3",
+                                                    f"log.out_dir={tmp_path}"])
 
 
 def test_method_bands_average_the_shared_evaluations(tmp_path):

@@ -113,6 +113,8 @@ class Trainer:
         kwargs = dict(policy=self.collect_policy, frames_per_batch=self.interaction.frames_per_batch,
                       total_frames=-1, exploration_type=ExplorationType.RANDOM,
                       auto_register_policy_transforms=False, postproc=self.interaction.postproc())
+        if cfg.env.backend == "ray":
+            return self._make_ray_collector(kwargs, seed)
         if cfg.env.num_workers == 0:
             collector = Collector(self._env_fn(seed), **kwargs)
         else:
@@ -123,10 +125,46 @@ class Trainer:
         collector.set_seed(seed)  # also seeds torch in every worker (the policy's samples)
         return collector
 
+    def _make_ray_collector(self, kwargs: dict[str, Any], seed: int):
+        """TorchRL's RayCollector: ``env.ray.num_collectors`` remote collectors (each with
+        ``workers_per_collector`` envs) return one synchronous batch per iteration; the weights
+        reach them after every update (:meth:`_sync_collect_policy`)."""
+        try:
+            import ray
+            from torchrl.collectors.distributed import RayCollector
+        except ImportError as err:
+            raise ImportError("env.backend=ray needs Ray: pip install torchrl-tce[ray]") from err
+        rc = self.cfg.env.ray
+        if not ray.is_initialized():
+            # address None: ray.init joins the cluster of RAY_ADDRESS if set, else starts one
+            ray.init(address=rc.address, include_dashboard=False, log_to_driver=False)
+        workers = rc.workers_per_collector
+        remote_kwargs = {"auto_register_policy_transforms": False}
+        envs = [self._env_fn(seed + 100 * index) for index in range(rc.num_collectors)]
+        if workers > 1:
+            envs = [[self._env_fn(seed + 100 * index + worker) for worker in range(workers)]
+                    for index in range(rc.num_collectors)]
+        frames = kwargs.pop("frames_per_batch")
+        kwargs.pop("total_frames")
+        kwargs.pop("auto_register_policy_transforms")
+        collector = RayCollector(
+            envs, frames_per_batch=frames,
+            # a finite total: RayCollector's iterator never yields with total_frames=-1
+            total_frames=(self.num_iters - self.iteration) * frames,
+            num_collectors=rc.num_collectors, sync=True,
+            collector_class=MultiSyncCollector if workers > 1 else Collector,
+            collector_kwargs=remote_kwargs, num_workers_per_collector=workers,
+            remote_configs={"num_cpus": rc.cpus_per_collector}, **kwargs)
+        collector.update_policy_weights_(self.collect_policy)
+        collector.set_seed(seed)
+        return collector
+
     def _sync_collect_policy(self, collector=None) -> None:
         """Copies the learner's weights into the CPU policy (and the collector's workers)."""
         self.collect_policy.load_state_dict(self.policy.state_dict())
-        if collector is not None:
+        if collector is not None and self.cfg.env.backend == "ray":
+            collector.update_policy_weights_(self.collect_policy)
+        elif collector is not None:
             collector.update_policy_weights_()
 
     # ------------------------------------------------------------ to implement
@@ -296,6 +334,15 @@ class Trainer:
                 if last:
                     break
                 start = time.perf_counter()
+        except Exception as err:
+            name = type(err).__name__
+            if cfg.env.backend == "ray" and ("Ray" in name or "ActorDied" in name):
+                raise RuntimeError(
+                    f"a Ray collector failed during iteration {self.iteration + 1} ({name}); the "
+                    f"checkpoint in {self.out_dir} (written every {cfg.log.checkpoint_every_iters} "
+                    "iterations) is intact: start the run again with resume=true to continue from it"
+                ) from err
+            raise
         finally:
             collector.shutdown()
             bar.close()

@@ -12,10 +12,25 @@ from omegaconf.errors import OmegaConfBaseException
 
 
 @dataclass
+class RayConfig:
+    # a cluster to join ("auto", "ray://host:10001", ...); null: the RAY_ADDRESS environment
+    # variable if set, else a local Ray instance started for the run
+    address: str | None = None
+    num_collectors: int = 2
+    # env workers inside each remote collector (a MultiSyncCollector when > 1)
+    workers_per_collector: int = 1
+    cpus_per_collector: float = 1.0
+
+
+@dataclass
 class EnvConfig:
     name: str = MISSING
     num_workers: int = 2
     task_kwargs: dict[str, Any] = field(default_factory=dict)
+    # local: the collectors of this machine (env.num_workers processes); ray: TorchRL's
+    # RayCollector with env.ray's remote collectors (pip install torchrl-tce[ray])
+    backend: str = "local"
+    ray: RayConfig = field(default_factory=RayConfig)
 
 
 @dataclass
@@ -230,6 +245,7 @@ ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
 DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "float64": torch.float64}
 INITS = ("default", "orthogonal")
 EPISODIC_ALGORITHMS = ("tce", "bbrl", "sac_mp")
+BACKENDS = ("local", "ray")
 STEP_ALGORITHMS = ("ppo", "trpl", "gsde", "sac", "pink")
 ALGORITHMS = EPISODIC_ALGORITHMS + STEP_ALGORITHMS
 ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
@@ -269,6 +285,17 @@ def validate(cfg: RunConfig) -> RunConfig:
              "needs a shared covariance (policy.contextual_cov=false)")
     _validate_step(cfg)
     _require(cfg.env.num_workers >= 0, "env.num_workers", "must be >= 0 (0 = in the main process)")
+    _require(cfg.env.backend in BACKENDS, "env.backend", f"must be one of {BACKENDS}")
+    ray = cfg.env.ray
+    _require(ray.num_collectors >= 1, "env.ray.num_collectors", "must be >= 1")
+    _require(ray.workers_per_collector >= 1, "env.ray.workers_per_collector", "must be >= 1")
+    _require(ray.cpus_per_collector > 0, "env.ray.cpus_per_collector", "must be > 0")
+    if cfg.env.backend == "ray":
+        remote_envs = ray.num_collectors * ray.workers_per_collector
+        per_batch = cfg.step.steps_per_iter if cfg.algorithm in STEP_ALGORITHMS else cfg.train.episodes_per_iter
+        batch_field = "step.steps_per_iter" if cfg.algorithm in STEP_ALGORITHMS else "train.episodes_per_iter"
+        _require(per_batch % remote_envs == 0, batch_field,
+                 f"must be a multiple of env.ray.num_collectors x env.ray.workers_per_collector = {remote_envs}")
     _require(cfg.train.total_env_steps > 0, "train.total_env_steps", "must be > 0")
     _require(cfg.train.episodes_per_iter >= 1, "train.episodes_per_iter", "must be >= 1")
     workers = max(cfg.env.num_workers, 1)

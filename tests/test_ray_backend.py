@@ -1,0 +1,79 @@
+"""The Ray backend (``env.backend=ray``): TorchRL's RayCollector on a local Ray instance gives the
+trainer the batches of the local backend, receives the weights after every update, resumes from
+checkpoints and reports a dead collector."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_tce.trainers import load_config, make_trainer
+
+ray = pytest.importorskip("ray")
+
+COMMON = ["log.logger=none", "log.progress_bar=false", "eval.every_iters=0", "eval.final_episodes=0",
+          "train.episodes_per_iter=8"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def _trainer(tmp_path, *overrides):
+    cfg = load_config("configs/tce_point_mass.yaml", [*COMMON, f"log.out_dir={tmp_path}", *overrides])
+    return make_trainer(cfg)
+
+
+def _keys(td):
+    return {key: (tuple(td[key].shape[1:]), td[key].dtype) for key in td.keys(True, True)}
+
+
+def test_ray_batches_match_the_local_backend_and_follow_the_weights(tmp_path):
+    local = _trainer(tmp_path / "local", "env.num_workers=2")
+    collector = local._make_collector()
+    local_batch = next(iter(collector)).reshape(-1)
+    collector.shutdown()
+    remote = _trainer(tmp_path / "ray", "env.backend=ray", "env.ray.num_collectors=2")
+    collector = remote._make_collector()
+    batches = iter(collector)
+    batch = next(batches).reshape(-1)
+    assert batch.shape == local_batch.shape == (8,)
+    assert _keys(batch) == _keys(local_batch)
+    # new weights reach the remote collectors: their stored means are the learner's
+    with torch.no_grad():
+        for param in remote.policy.parameters():
+            param.add_(0.3)
+    remote._sync_collect_policy(collector)
+    batch = next(batches).reshape(-1)
+    collector.shutdown()
+    recomputed = remote.collect_policy(batch.select("observation", "init_time", "init_pos", "init_vel").clone())
+    torch.testing.assert_close(batch["loc"], recomputed["loc"])
+    stale = local.collect_policy(batch.select("observation", "init_time", "init_pos", "init_vel").clone())
+    assert not torch.allclose(batch["loc"], stale["loc"])
+
+
+def test_ray_run_resumes_from_its_checkpoint(tmp_path):
+    overrides = ["env.backend=ray", "log.checkpoint_every_iters=1"]
+    first = _trainer(tmp_path, *overrides, "train.total_env_steps=800")  # 2 iterations of 8 x 50
+    assert len(first.train()) == 2
+    resumed = _trainer(tmp_path, *overrides, "train.total_env_steps=1200", "resume=true")
+    assert resumed.iteration == 2
+    history = resumed.train()
+    assert [row["iteration"] for row in history] == [1, 2, 3] and history[-1]["env_steps"] == 1200
+
+
+def test_a_dead_ray_collector_is_reported(tmp_path):
+    trainer = _trainer(tmp_path, "env.backend=ray", "train.total_env_steps=4000", "log.checkpoint_every_iters=1")
+    make = trainer._make_collector
+
+    def killing_collector():
+        collector = make()
+        ray.kill(collector.remote_collectors[0])
+        return collector
+
+    trainer._make_collector = killing_collector
+    with pytest.raises(RuntimeError, match="Ray collector failed.*resume=true"):
+        trainer.train()
