@@ -77,3 +77,28 @@ def test_a_dead_ray_collector_is_reported(tmp_path):
     trainer._make_collector = killing_collector
     with pytest.raises(RuntimeError, match="Ray collector failed.*resume=true"):
         trainer.train()
+
+
+def test_a_sweep_runs_its_grid_as_ray_tasks_and_skips_finished_runs(tmp_path):
+    import csv
+
+    from torchrl_tce.experiments import load_sweep, run_sweep
+
+    path = tmp_path / "sweep.yaml"
+    path.write_text(
+        "name: ray_smoke\n"
+        f"out_dir: {tmp_path / 'sweeps'}\n"
+        "configs: [configs/tce_point_mass.yaml]\n"
+        "seeds: [0, 1]\n"
+        "overrides: [train.total_env_steps=800, eval.every_iters=0, eval.final_episodes=4, log.logger=none,"
+        " env.num_workers=0]\n"
+        "cores_per_run: 1\n"
+        "backend: ray\n")
+    sweep = load_sweep(path)
+    rows = run_sweep(sweep, log=lambda message: None)
+    assert [row["status"] for row in rows] == ["done", "done"]
+    with open(sweep.root / "results.csv", newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert [int(row["seed"]) for row in table] == [0, 1] and all(float(r["env_steps"]) == 1600 for r in table)  # one iteration
+    again = run_sweep(sweep, log=lambda message: None)
+    assert [row["status"] for row in again] == ["finished", "finished"]

@@ -13,10 +13,14 @@ A sweep file (YAML)::
     parallel: null            # runs at once; null: CPU cores // cores_per_run
     cores_per_run: 2
     analyze: false            # also run python -m torchrl_tce.analyze on every finished run
+    backend: local            # ray: every run is a Ray task with cores_per_run CPUs
+    ray_address: null         # with backend ray: a cluster to join (null: RAY_ADDRESS or local)
 
 Every run is ``python -m torchrl_tce.train`` in a process of its own, writing to
 ``<sweep>/<config>/<task>/seed<k>`` with ``resume=true``; a run is finished once it has
 written ``final_eval.json`` (never run again) and is resumed when it has a checkpoint only.
+With ``backend: ray`` the same commands run as Ray tasks (``num_cpus=cores_per_run``), so a
+cluster carries the grid; the sweep folder must then be on a file system every node sees.
 """
 
 from __future__ import annotations
@@ -55,6 +59,8 @@ class SweepConfig:
     parallel: int | None = None
     cores_per_run: int = 2
     analyze: bool = False
+    backend: str = "local"
+    ray_address: str | None = None
 
     @property
     def root(self) -> Path:
@@ -116,6 +122,9 @@ def load_sweep(path: str | Path) -> SweepConfig:
     _require(isinstance(sweep.cores_per_run, int) and sweep.cores_per_run >= 1, "cores_per_run",
              "must be an integer >= 1")
     _require(isinstance(sweep.analyze, bool), "analyze", "must be true or false")
+    _require(sweep.backend in ("local", "ray"), "backend", "must be local or ray")
+    _require(sweep.ray_address is None or isinstance(sweep.ray_address, str), "ray_address",
+             "must be a Ray address string or null")
     return sweep
 
 
@@ -216,13 +225,44 @@ def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
     return results, histories
 
 
+def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
+    """Every run as a Ray task of ``cores_per_run`` CPUs (paths made absolute: Ray workers do not
+    share the driver's working directory)."""
+    try:
+        import ray
+    except ImportError as err:
+        raise ImportError("sweep backend ray needs Ray: pip install torchrl-tce[ray]") from err
+    if not ray.is_initialized():
+        ray.init(address=sweep.ray_address, include_dashboard=False, log_to_driver=False)
+    cwd = Path.cwd()
+    task = ray.remote(num_cpus=sweep.cores_per_run)(_execute_in)
+    futures = []
+    for run in runs:
+        absolute = RunSpec(str(cwd / run.config), run.task, run.seed, cwd / run.run_dir, run.algorithm)
+        futures.append(task.remote(str(cwd), absolute, list(sweep.overrides), sweep.analyze))
+    rows = []
+    for run, row in zip(runs, ray.get(futures)):
+        log(f"{row['status']}: {run.run_dir} ({row['wall_s']:.0f} s)")
+        rows.append(row)
+    return rows
+
+
+def _execute_in(cwd: str, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
+    os.chdir(cwd)  # the run's relative paths (configs' bases, task assets) resolve as locally
+    return _execute(run, overrides, lambda message: None, analyze)
+
+
 def run_sweep(sweep: SweepConfig, log=print) -> list[dict]:
     """Runs the grid (``parallel`` at once) and writes the tables; returns the result rows."""
     runs = plan_runs(sweep)
     todo = sum(not run.finished for run in runs)
-    log(f"sweep {sweep.name}: {len(runs)} runs, {len(runs) - todo} finished, {_parallel(sweep)} at once")
-    with ThreadPoolExecutor(max_workers=_parallel(sweep)) as pool:
-        rows = list(pool.map(lambda run: _execute(run, list(sweep.overrides), log, sweep.analyze), runs))
+    where = "as Ray tasks" if sweep.backend == "ray" else f"{_parallel(sweep)} at once"
+    log(f"sweep {sweep.name}: {len(runs)} runs, {len(runs) - todo} finished, {where}")
+    if sweep.backend == "ray":
+        rows = _run_on_ray(sweep, runs, log)
+    else:
+        with ThreadPoolExecutor(max_workers=_parallel(sweep)) as pool:
+            rows = list(pool.map(lambda run: _execute(run, list(sweep.overrides), log, sweep.analyze), runs))
     write_tables(sweep, rows)
     failed = [row for row in rows if row["status"].startswith("failed")]
     log(f"sweep {sweep.name}: {len(rows) - len(failed)} of {len(rows)} runs finished; tables in {sweep.root}")
