@@ -65,18 +65,22 @@ def test_ray_run_resumes_from_its_checkpoint(tmp_path):
     assert [row["iteration"] for row in history] == [1, 2, 3] and history[-1]["env_steps"] == 1200
 
 
-def test_a_dead_ray_collector_is_reported(tmp_path):
-    trainer = _trainer(tmp_path, "env.backend=ray", "train.total_env_steps=4000", "log.checkpoint_every_iters=1")
-    make = trainer._make_collector
+def test_a_dead_ray_collector_is_reported_and_the_finished_iterations_kept(tmp_path):
+    overrides = ["env.backend=ray", "train.total_env_steps=4000", "log.checkpoint_every_iters=1"]
+    trainer = _trainer(tmp_path, *overrides)
+    update = trainer.update_from_batch
 
-    def killing_collector():
-        collector = make()
-        ray.kill(collector.remote_collectors[0])
-        return collector
+    def update_then_kill(batch, collector):
+        stats = update(batch, collector)
+        if trainer.iteration == 1:  # the second iteration's collection meets a dead actor
+            ray.kill(collector.remote_collectors[0])
+        return stats
 
-    trainer._make_collector = killing_collector
-    with pytest.raises(RuntimeError, match="Ray collector failed.*resume=true"):
+    trainer.update_from_batch = update_then_kill
+    with pytest.raises(RuntimeError, match="Ray collector failed during iteration 3.*resume=true"):
         trainer.train()
+    resumed = _trainer(tmp_path, *overrides, "resume=true")
+    assert resumed.iteration == 2 and [row["iteration"] for row in resumed.history] == [1, 2]
 
 
 def test_a_sweep_runs_its_grid_as_ray_tasks_and_skips_finished_runs(tmp_path):
