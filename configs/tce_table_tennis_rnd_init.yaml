@@ -1,6 +1,6 @@
 # TCE on table tennis with perturbed initial joints: the paper's official run (docs/design.md §8
-# and the official configs): fixed duration 0.75 s after a 0.3 s delay, 76 episodes per
-# iteration (38 envs x 2), 12000 iterations, lr 3e-4 decayed over the run, KL bounds
+# and the official configs): fixed duration 0.75 s after a 0.3 s delay, 76 episodes of 300 steps
+# per iteration (38 envs x 2), 12000 iterations, lr 3e-4 decayed over the run, KL bounds
 # 0.005 / 2.5e-4. The rewards from the hit on are collected onto the hit's step and steps whose
 # desired joints leave the limits are penalised (the envs' defaults; docs/design.md §9).
 experiment: tce_table_tennis_rnd_init
@@ -8,6 +8,8 @@ seed: 0
 env:
   name: table_tennis_rnd_init
   num_workers: 2
+  task_kwargs:
+    max_episode_steps: 300  # the official runs' 300 steps of 0.008 s (the game allows 350)
 mp:
   num_basis: 3
   tau: 0.75
@@ -46,7 +48,7 @@ advantage:
   gamma: 1.0
   lmbda: 0.95
 train:
-  total_env_steps: 319200000
+  total_env_steps: 273600000
   episodes_per_iter: 76
   lr_schedule_iters: 12000
   lr_final_factor: 0.01

@@ -237,3 +237,26 @@ def test_rgb_array_rendering_offscreen() -> None:
             pytest.fail(f"rendering with MUJOCO_GL={backend} gave a wrong image:\n{proc.stderr}")
         failures.append(f"{backend}: {proc.stderr.strip().splitlines()[-1:]}")
     pytest.skip(f"no offscreen GL backend: {failures}")
+
+
+def test_a_shorter_episode_truncates_without_the_games_reward(original):
+    """The paper's runs stop after 300 steps: a ball still in play then earns nothing, where the
+    game's own end at step 350 pays its reward (the first recorded episode lasts 350 steps)."""
+    i = int(np.flatnonzero(original["length"] == 350)[0])
+    pos, vel = original["des_pos"][i], original["des_vel"][i]
+    for steps, expected_length in ((350, 350), (300, 300)):
+        env = TableTennisEnv(max_episode_steps=steps)
+        env.reset(seed=int(original["seed"][i]))
+        rewards = []
+        for t in range(350):
+            _, reward, terminated, truncated, _ = env.step(env.tracking_action(pos[t], vel[t]))
+            rewards.append(reward)
+            if terminated or truncated:
+                break
+        assert len(rewards) == expected_length
+        assert (terminated, truncated) == ((True, False) if steps == 350 else (False, True))
+        assert (sum(rewards) > 0) == (steps == 350)
+    episodic = make_env("table_tennis_4d", max_episode_steps=300)
+    assert episodic.horizon == 300
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        TableTennisEnv(max_episode_steps=400)

@@ -194,7 +194,8 @@ class TrajectoryTrackingEnv(gym.Wrapper):
             invalid = bool(last_info.get("invalid_action", False))
             if self.desired_pos_bounds is not None:
                 self._penalize_invalid(pos, out["step_reward"], length)
-            if event_step is not None and event_step < length:
+            # an event at the first step is not one (the official remap's rule)
+            if event_step is not None and 0 < event_step < length:
                 rewards = out["step_reward"]
                 rewards[event_step] = rewards[event_step:length].sum()
                 rewards[event_step + 1 :] = 0.0

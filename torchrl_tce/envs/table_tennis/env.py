@@ -24,6 +24,7 @@ landing and ends it (on the table at ``x < 0``: returned). The episode also ends
   ball-goal distance seen;
 * landed: ``2 (1 - tanh(d_rb^2)) + 4 (1 - tanh(d_land^2)) + [landing x < 0]``.
 
+``max_episode_steps`` < 350 truncates earlier, without a reward (the paper's runs: 300 steps).
 ``is_success``: returned and landing within 0.2 m of the goal. Info of every step: ``hit_ball``,
 ``ball_returned_success``, ``land_dist_error`` (10 before a landing), ``is_success``,
 ``num_steps``, ``unstable``, ``invalid_action``.
@@ -69,6 +70,7 @@ PD_GAINS_D = 0.5 * np.array([0.1, 0.4, 0.2, 0.4, 0.1, 0.4, 0.1])
 RANDOM_INIT_SCALE = 0.1
 JOINT_RANGE_WIDTHS = np.array([5.2, 4.0, 5.6, 4.0, 6.1, 3.2, 4.4])
 SUCCESS_DISTANCE = 0.2
+GAME_STEPS = 350  # the game ends (with its reward) after this many steps
 NO_LANDING_ERROR = 10.0
 UNSTABLE_REWARD = -25.0
 _NET_HEIGHT = 0.1
@@ -108,6 +110,9 @@ class TableTennisEnv(gym.Env):
         width: render width in pixels.
         height: render height in pixels.
         camera_name: camera to render from (default: the model's ``"side"`` camera).
+        max_episode_steps: at most 350 (the game's own end, with its reward). Fewer cut the
+            episode there as a truncation without reward, as a shorter movement primitive
+            does in the original (the paper's runs: 300).
 
     Example:
         >>> env = TableTennisEnv(random_init=True)
@@ -125,7 +130,10 @@ class TableTennisEnv(gym.Env):
         width: int = 480,
         height: int = 480,
         camera_name: str | None = "side",
+        max_episode_steps: int = GAME_STEPS,
     ) -> None:
+        if not (isinstance(max_episode_steps, int) and 1 <= max_episode_steps <= GAME_STEPS):
+            raise ValueError(f"max_episode_steps must be an integer in [1, {GAME_STEPS}], got {max_episode_steps!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
@@ -136,7 +144,7 @@ class TableTennisEnv(gym.Env):
         self.model = build_table_tennis_model(width, height)
         self.data = mujoco.MjData(self.model)
         self.frame_skip = 4
-        self.max_episode_steps = 350
+        self.max_episode_steps = max_episode_steps
         self.num_dof = NUM_DOF
         self.failure_penalty = UNSTABLE_REWARD
         self.reward_event = "hit_ball"
@@ -321,11 +329,12 @@ class TableTennisEnv(gym.Env):
             np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
         ):
             return self._get_obs(), UNSTABLE_REWARD, True, False, self._info(unstable=True)
-        terminated = self._terminated or self._steps >= self.max_episode_steps
+        terminated = self._terminated or self._steps >= GAME_STEPS
+        truncated = not terminated and self._steps >= self.max_episode_steps
         reward = self._reward() if terminated else 0.0
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), reward, terminated, False, self._info()
+        return self._get_obs(), reward, terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
         """Render the current frame according to ``render_mode``."""
