@@ -7,9 +7,6 @@ env's own reward helpers.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import textwrap
 import warnings
 
@@ -20,6 +17,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from scipy.spatial.transform import Rotation
 
+from tests.rendering import check_offscreen_rendering
 from torchrl_tce.envs.box_pushing import BOX_PUSHING_ENV_IDS, BoxPushingEnv
 from torchrl_tce.envs.box_pushing.ik import solve_tcp_ik
 from torchrl_tce.envs.box_pushing.model import FIXED_INIT_QPOS
@@ -183,22 +181,7 @@ def test_rgb_array_rendering_offscreen() -> None:
         print("RENDER_OK")
         """
     )
-    failures = []
-    for backend in ("egl", "osmesa"):
-        env_vars = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        proc = subprocess.run(
-            [sys.executable, "-c", script],
-            env=env_vars,
-            capture_output=True,
-            text=True,
-            timeout=240,
-        )
-        if "RENDER_OK" in proc.stdout:
-            return
-        if "AssertionError" in proc.stderr:
-            pytest.fail(f"rendering with MUJOCO_GL={backend} gave a wrong image:\n{proc.stderr}")
-        failures.append(f"{backend}: {proc.stderr.strip().splitlines()[-1:]}")
-    pytest.skip(f"no offscreen GL backend could be loaded ({'; '.join(failures)})")
+    check_offscreen_rendering(script)
 
 
 # ---------------------------------------------------------------------------- rewards

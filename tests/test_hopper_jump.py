@@ -11,9 +11,6 @@ come from MuJoCo 3 against MuJoCo 2.3.3 in the foot's floor contacts.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import textwrap
 import warnings
 from pathlib import Path
@@ -26,6 +23,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
+from tests.rendering import check_offscreen_rendering
 from torchrl_tce.envs import make_env
 from torchrl_tce.envs.hopper_jump import HOPPER_JUMP_ENV_IDS, HopperJumpEnv
 
@@ -221,17 +219,7 @@ def test_rgb_array_rendering_offscreen() -> None:
         print("RENDER_OK")
         """
     )
-    failures = []
-    for backend in ("egl", "osmesa"):
-        env_vars = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        proc = subprocess.run([sys.executable, "-c", script], env=env_vars, capture_output=True,
-                              text=True, timeout=240)
-        if "RENDER_OK" in proc.stdout:
-            return
-        if "AssertionError" in proc.stderr:
-            pytest.fail(f"rendering with MUJOCO_GL={backend} gave a wrong image:\n{proc.stderr}")
-        failures.append(f"{backend}: {proc.stderr.strip().splitlines()[-1:]}")
-    pytest.skip(f"no offscreen GL backend: {failures}")
+    check_offscreen_rendering(script)
 
 
 def test_training_logs_the_jump_measures(tmp_path) -> None:

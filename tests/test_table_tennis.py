@@ -19,9 +19,6 @@ Replay bounds, the tightest that hold, with the measured worst case:
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import textwrap
 import warnings
 from pathlib import Path
@@ -33,6 +30,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
+from tests.rendering import check_offscreen_rendering
 from torchrl_tce.envs import make_env
 from torchrl_tce.envs.episodic import TrajectoryTrackingEnv
 from torchrl_tce.envs.table_tennis import TABLE_TENNIS_ENV_IDS, TableTennisEnv, serve_is_valid
@@ -226,17 +224,7 @@ def test_rgb_array_rendering_offscreen() -> None:
         print("RENDER_OK")
         """
     )
-    failures = []
-    for backend in ("egl", "osmesa"):
-        env_vars = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        proc = subprocess.run([sys.executable, "-c", script], env=env_vars, capture_output=True,
-                              text=True, timeout=240)
-        if "RENDER_OK" in proc.stdout:
-            return
-        if "AssertionError" in proc.stderr:
-            pytest.fail(f"rendering with MUJOCO_GL={backend} gave a wrong image:\n{proc.stderr}")
-        failures.append(f"{backend}: {proc.stderr.strip().splitlines()[-1:]}")
-    pytest.skip(f"no offscreen GL backend: {failures}")
+    check_offscreen_rendering(script)
 
 
 def test_a_shorter_episode_truncates_without_the_games_reward(original):

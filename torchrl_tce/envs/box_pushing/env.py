@@ -31,7 +31,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -51,6 +50,7 @@ from torchrl_tce.envs.box_pushing.rewards import (
     RewardTerms,
     reward_from_terms,
 )
+from torchrl_tce.envs.mujoco_task import MujocoTaskEnv
 
 __all__ = ["BoxPushingEnv", "yaw_quat"]
 
@@ -67,11 +67,6 @@ POSE_HIGH = np.array([0.6, 0.45, -0.01])
 MIN_BOX_TARGET_DIST = 0.3
 TCP_START_HEIGHT = 0.15
 TCP_DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
-_INSTABILITY_WARNINGS = [
-    int(mujoco.mjtWarning.mjWARN_BADQACC),
-    int(mujoco.mjtWarning.mjWARN_BADQPOS),
-    int(mujoco.mjtWarning.mjWARN_BADQVEL),
-]
 
 
 def yaw_quat(theta: float) -> np.ndarray:
@@ -83,7 +78,7 @@ def yaw_quat(theta: float) -> np.ndarray:
     return np.array([np.sin(theta / 2), 0.0, 0.0, np.cos(theta / 2)])
 
 
-class BoxPushingEnv(gym.Env):
+class BoxPushingEnv(MujocoTaskEnv):
     """Franka box pushing with a rod end-effector (see the module docstring for the dynamics).
 
     Args:
@@ -110,7 +105,7 @@ class BoxPushingEnv(gym.Env):
         True
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
+    metadata = {**MujocoTaskEnv.metadata, "render_fps": 50}
 
     def __init__(
         self,
@@ -123,14 +118,9 @@ class BoxPushingEnv(gym.Env):
     ) -> None:
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
+        self._check_render_mode(render_mode)
         self.reward_type = reward_type
         self.random_init = bool(random_init)
-        self.render_mode = render_mode
         self.model = build_box_pushing_model(width, height)
         self.data = mujoco.MjData(self.model)
         self.frame_skip = 10
@@ -156,11 +146,7 @@ class BoxPushingEnv(gym.Env):
             mask[BOX_POSE_SLICE] = True
         self.context_mask = mask
 
-        from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
-
-        self.mujoco_renderer = MujocoRenderer(
-            self.model, self.data, width=width, height=height, camera_name=camera_name
-        )
+        self._open_renderer(width, height, camera_name)
         mujoco.mj_forward(self.model, self.data)
 
     # ------------------------------------------------------------------ properties
@@ -202,13 +188,7 @@ class BoxPushingEnv(gym.Env):
             des_pos: desired joint positions [7].
             des_vel: desired joint velocities [7].
         """
-        des_pos = np.asarray(des_pos, dtype=np.float64)
-        des_vel = np.asarray(des_vel, dtype=np.float64)
-        if des_pos.shape != (NUM_DOF,) or des_vel.shape != (NUM_DOF,):
-            raise ValueError(
-                f"des_pos and des_vel must have shape ({NUM_DOF},), got {des_pos.shape} and "
-                f"{des_vel.shape}"
-            )
+        des_pos, des_vel = self._desired_state(des_pos, des_vel, NUM_DOF)
         q = self.data.qpos[:NUM_DOF]
         qd = self.data.qvel[:NUM_DOF]
         return PD_GAINS_P * (des_pos - q) + PD_GAINS_D * (des_vel - qd)
@@ -335,9 +315,6 @@ class BoxPushingEnv(gym.Env):
             "invalid_action": bool(invalid),
         }
 
-    def _warning_count(self) -> int:
-        return int(self.data.warning.number[_INSTABILITY_WARNINGS].sum())
-
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (NUM_DOF,):
@@ -370,13 +347,3 @@ class BoxPushingEnv(gym.Env):
             self.render()
         return self._get_obs(), reward, False, truncated, self._info(terms, is_success=success)
 
-    def render(self) -> np.ndarray | None:
-        """Render the current frame according to ``render_mode``."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called with render_mode=None; nothing to render")
-            return None
-        return self.mujoco_renderer.render(self.render_mode)
-
-    def close(self) -> None:
-        if self.mujoco_renderer is not None:
-            self.mujoco_renderer.close()

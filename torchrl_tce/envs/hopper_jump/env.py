@@ -42,12 +42,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
 from torchrl_tce.envs.hopper_jump.model import build_hopper_jump_model
+from torchrl_tce.envs.mujoco_task import MujocoTaskEnv
 
 __all__ = ["HopperJumpEnv"]
 
@@ -67,14 +67,9 @@ NO_CONTACT_DIST = 5.0  # contact distance used by the reward before the landing
 UNSTABLE_REWARD = -50.0
 # (healthy reward, height weight, goal distance weight, contact distance weight)
 REWARD_WEIGHTS = {True: (2.0, 10.0, 3.0, 2.0), False: (1.0, 3.0, 3.0, 0.0)}
-_INSTABILITY_WARNINGS = [
-    int(mujoco.mjtWarning.mjWARN_BADQACC),
-    int(mujoco.mjtWarning.mjWARN_BADQPOS),
-    int(mujoco.mjtWarning.mjWARN_BADQVEL),
-]
 
 
-class HopperJumpEnv(gym.Env):
+class HopperJumpEnv(MujocoTaskEnv):
     """Hopper jump (see the module docstring for dynamics, reset, rewards and info).
 
     Args:
@@ -91,7 +86,7 @@ class HopperJumpEnv(gym.Env):
         True
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 125}
+    metadata = {**MujocoTaskEnv.metadata, "render_fps": 125}
 
     def __init__(
         self,
@@ -101,13 +96,8 @@ class HopperJumpEnv(gym.Env):
         height: int = 480,
         camera_name: str | None = "track",
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
+        self._check_render_mode(render_mode)
         self.sparse = bool(sparse)
-        self.render_mode = render_mode
         self.model = build_hopper_jump_model(width, height)
         self.data = mujoco.MjData(self.model)
         self.frame_skip = 4
@@ -133,11 +123,7 @@ class HopperJumpEnv(gym.Env):
         mask[-1] = True
         self.context_mask = mask
 
-        from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
-
-        self.mujoco_renderer = MujocoRenderer(
-            self.model, self.data, width=width, height=height, camera_name=camera_name
-        )
+        self._open_renderer(width, height, camera_name)
         mujoco.mj_forward(self.model, self.data)
 
     def _reset_counters(self) -> None:
@@ -184,13 +170,7 @@ class HopperJumpEnv(gym.Env):
     # ------------------------------------------------------------------ control
     def tracking_action(self, des_pos: np.ndarray, des_vel: np.ndarray) -> np.ndarray:
         """PD law ``(q_des - q) + 0.1 (qd_des - qd)``, clipped to the action range [-1, 1]."""
-        des_pos = np.asarray(des_pos, dtype=np.float64)
-        des_vel = np.asarray(des_vel, dtype=np.float64)
-        if des_pos.shape != (NUM_DOF,) or des_vel.shape != (NUM_DOF,):
-            raise ValueError(
-                f"des_pos and des_vel must have shape ({NUM_DOF},), got {des_pos.shape} and "
-                f"{des_vel.shape}"
-            )
+        des_pos, des_vel = self._desired_state(des_pos, des_vel, NUM_DOF)
         action = PD_GAIN_P * (des_pos - self.data.qpos[JOINTS]) + PD_GAIN_D * (
             des_vel - self.data.qvel[JOINTS]
         )
@@ -248,9 +228,6 @@ class HopperJumpEnv(gym.Env):
             "invalid_action": bool(invalid),
         }
 
-    def _warning_count(self) -> int:
-        return int(self.data.warning.number[_INSTABILITY_WARNINGS].sum())
-
     def _update_contact_state(self) -> None:
         # the original's bookkeeping: first contact, then leaving the floor, then landing
         touching = False if self.contact_with_floor else self._foot_touches_floor()
@@ -298,13 +275,3 @@ class HopperJumpEnv(gym.Env):
             self.render()
         return self._get_obs(), reward, False, truncated, self._info(height, goal_dist)
 
-    def render(self) -> np.ndarray | None:
-        """Render the current frame according to ``render_mode``."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called with render_mode=None; nothing to render")
-            return None
-        return self.mujoco_renderer.render(self.render_mode)
-
-    def close(self) -> None:
-        if self.mujoco_renderer is not None:
-            self.mujoco_renderer.close()

@@ -44,11 +44,11 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from torchrl_tce.envs.mujoco_task import MujocoTaskEnv
 from torchrl_tce.envs.table_tennis.model import (
     INIT_ARM_QPOS,
     JOINT_POS_HIGH,
@@ -77,11 +77,6 @@ _NET_HEIGHT = 0.1
 _TABLE_X_MAX = 1.1
 _TABLE_Y_RANGE = (-0.6, 0.6)
 _GRAVITY = 9.81
-_INSTABILITY_WARNINGS = [
-    int(mujoco.mjtWarning.mjWARN_BADQACC),
-    int(mujoco.mjtWarning.mjWARN_BADQPOS),
-    int(mujoco.mjtWarning.mjWARN_BADQVEL),
-]
 
 
 def serve_is_valid(state: np.ndarray) -> bool:
@@ -101,7 +96,7 @@ def serve_is_valid(state: np.ndarray) -> bool:
     return bool(_TABLE_Y_RANGE[0] <= y + vy * t_land <= _TABLE_Y_RANGE[1])
 
 
-class TableTennisEnv(gym.Env):
+class TableTennisEnv(MujocoTaskEnv):
     """Table tennis 4D (see the module docstring for dynamics, reset, phases and rewards).
 
     Args:
@@ -121,7 +116,7 @@ class TableTennisEnv(gym.Env):
         True
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 125}
+    metadata = {**MujocoTaskEnv.metadata, "render_fps": 125}
 
     def __init__(
         self,
@@ -134,13 +129,8 @@ class TableTennisEnv(gym.Env):
     ) -> None:
         if not (isinstance(max_episode_steps, int) and 1 <= max_episode_steps <= GAME_STEPS):
             raise ValueError(f"max_episode_steps must be an integer in [1, {GAME_STEPS}], got {max_episode_steps!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
+        self._check_render_mode(render_mode)
         self.random_init = bool(random_init)
-        self.render_mode = render_mode
         self.model = build_table_tennis_model(width, height)
         self.data = mujoco.MjData(self.model)
         self.frame_skip = 4
@@ -168,11 +158,7 @@ class TableTennisEnv(gym.Env):
         mask[[14, 15, 17, 18]] = True
         self.context_mask = mask
 
-        from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
-
-        self.mujoco_renderer = MujocoRenderer(
-            self.model, self.data, width=width, height=height, camera_name=camera_name
-        )
+        self._open_renderer(width, height, camera_name)
         mujoco.mj_forward(self.model, self.data)
 
     def _reset_game(self) -> None:
@@ -210,13 +196,7 @@ class TableTennisEnv(gym.Env):
     def tracking_action(self, des_pos: np.ndarray, des_vel: np.ndarray) -> np.ndarray:
         """PD law ``Kp (q_des - q) + Kd (qd_des - qd)`` (no gravity compensation), clipped to
         the action range [-1, 1]."""
-        des_pos = np.asarray(des_pos, dtype=np.float64)
-        des_vel = np.asarray(des_vel, dtype=np.float64)
-        if des_pos.shape != (NUM_DOF,) or des_vel.shape != (NUM_DOF,):
-            raise ValueError(
-                f"des_pos and des_vel must have shape ({NUM_DOF},), got {des_pos.shape} and "
-                f"{des_vel.shape}"
-            )
+        des_pos, des_vel = self._desired_state(des_pos, des_vel, NUM_DOF)
         action = PD_GAINS_P * (des_pos - self.data.qpos[:NUM_DOF]) + PD_GAINS_D * (
             des_vel - self.data.qvel[:NUM_DOF]
         )
@@ -320,12 +300,12 @@ class TableTennisEnv(gym.Env):
             return self._get_obs(), UNSTABLE_REWARD, True, False, self._info(invalid=True)
         d = self.data
         d.ctrl[:] = action
-        warnings_before = int(d.warning.number[_INSTABILITY_WARNINGS].sum())
+        warnings_before = self._warning_count()
         for _ in range(self.frame_skip):
             mujoco.mj_step(self.model, d)
             self._update_game()
         self._steps += 1
-        if int(d.warning.number[_INSTABILITY_WARNINGS].sum()) > warnings_before or not (
+        if self._warning_count() > warnings_before or not (
             np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
         ):
             return self._get_obs(), UNSTABLE_REWARD, True, False, self._info(unstable=True)
@@ -336,13 +316,3 @@ class TableTennisEnv(gym.Env):
             self.render()
         return self._get_obs(), reward, terminated, truncated, self._info()
 
-    def render(self) -> np.ndarray | None:
-        """Render the current frame according to ``render_mode``."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called with render_mode=None; nothing to render")
-            return None
-        return self.mujoco_renderer.render(self.render_mode)
-
-    def close(self) -> None:
-        if self.mujoco_renderer is not None:
-            self.mujoco_renderer.close()
