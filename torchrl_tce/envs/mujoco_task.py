@@ -19,13 +19,20 @@ _INSTABILITY_WARNINGS = [
 
 
 class MujocoTaskEnv(gym.Env):
-    """Base of the MuJoCo tasks; a subclass sets ``self.model`` / ``self.data`` and calls
-    :meth:`_check_render_mode` first and :meth:`_open_renderer` once the model exists."""
+    """Base of the MuJoCo tasks; a subclass sets ``self.model``, ``self.data`` and
+    ``self.frame_skip`` and calls :meth:`_check_render_mode` first and :meth:`_open_renderer`
+    once the model exists."""
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 50}
     model: mujoco.MjModel
     data: mujoco.MjData
+    frame_skip: int
     mujoco_renderer = None
+
+    @property
+    def dt(self) -> float:
+        """Duration of one env step (s): ``frame_skip`` physics steps."""
+        return float(self.model.opt.timestep * self.frame_skip)
 
     def _check_render_mode(self, render_mode: str | None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

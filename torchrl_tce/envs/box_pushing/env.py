@@ -151,11 +151,6 @@ class BoxPushingEnv(MujocoTaskEnv):
 
     # ------------------------------------------------------------------ properties
     @property
-    def dt(self) -> float:
-        """Duration of one env step (s)."""
-        return float(self.model.opt.timestep * self.frame_skip)
-
-    @property
     def elapsed_steps(self) -> int:
         """Number of steps taken since the last reset."""
         return self._steps

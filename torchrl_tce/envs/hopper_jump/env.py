@@ -136,11 +136,6 @@ class HopperJumpEnv(MujocoTaskEnv):
 
     # ------------------------------------------------------------------ properties
     @property
-    def dt(self) -> float:
-        """Duration of one env step (s)."""
-        return float(self.model.opt.timestep * self.frame_skip)
-
-    @property
     def current_pos(self) -> np.ndarray:
         """Copy of the three joint angles (thigh, leg, foot)."""
         return self.data.qpos[JOINTS].copy()

@@ -173,11 +173,6 @@ class TableTennisEnv(MujocoTaskEnv):
 
     # ------------------------------------------------------------------ properties
     @property
-    def dt(self) -> float:
-        """Duration of one env step (s)."""
-        return float(self.model.opt.timestep * self.frame_skip)
-
-    @property
     def current_pos(self) -> np.ndarray:
         """Copy of the 7 arm joint positions."""
         return self.data.qpos[:NUM_DOF].copy()
