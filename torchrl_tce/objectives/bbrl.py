@@ -11,21 +11,12 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch.distributions import MultivariateNormal
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEstimator
 
 from torchrl_tce.layout import require
-from torchrl_tce.objectives.projected import (
-    check_clip_epsilon,
-    check_coefficients,
-    distribution_params,
-    old_factor_like,
-    project_policy,
-    ratio_gain,
-    shared_rows,
-    stored_policy,
-)
+from torchrl_tce.objectives.episodic import ProjectedEpisodicLoss
+from torchrl_tce.objectives.projected import ratio_gain
 from torchrl_tce.projections import BaseProjection
 
 _ESTIMATORS = {
@@ -59,7 +50,7 @@ def _log_prob(params: torch.Tensor, loc: torch.Tensor, scale_tril: torch.Tensor)
     return MultivariateNormal(loc, scale_tril=scale_tril).log_prob(params)
 
 
-class BBRLLoss(LossModule):
+class BBRLLoss(ProjectedEpisodicLoss):
     """Black-box episodic RL (BBRL): a trust-region projected Gaussian over the MP parameters,
     one decision per episode.
 
@@ -157,22 +148,10 @@ class BBRLLoss(LossModule):
         set_variance: bool = False,
         clip_epsilon: float | None = None,
     ) -> None:
-        super().__init__()
-        if not isinstance(projection, BaseProjection):
-            raise TypeError(f"projection must be a BaseProjection, got {type(projection).__name__}")
-        check_coefficients(entropy_coef=entropy_coef, critic_coef=critic_coef)
-        self.actor_network = actor_network
-        self.critic_network = critic_network
-        self.projection = projection
-        self.entropy_coef = float(entropy_coef)
-        self.critic_coef = float(critic_coef)
+        super().__init__(actor_network, critic_network, projection, entropy_coef=entropy_coef,
+                         critic_coef=critic_coef, clip_epsilon=clip_epsilon)
         self.normalize_advantage = bool(normalize_advantage)
         self.set_variance = bool(set_variance)
-        self.clip_epsilon = check_clip_epsilon(clip_epsilon)
-        self.register_buffer("iteration", torch.zeros((), dtype=torch.int64))
-        critic_out = getattr(critic_network, "out_keys", None)
-        if critic_out is not None and len(critic_out) == 1:
-            self.set_keys(value=critic_out[0])
 
     # ------------------------------------------------------------ keys
     @property
@@ -181,18 +160,6 @@ class BBRLLoss(LossModule):
         found = [*self.actor_network.in_keys, keys.loc, keys.scale_tril, keys.action,
                  *self.value_estimator.in_keys]
         return list(dict.fromkeys(found))
-
-    @property
-    def out_keys(self) -> list[NestedKey]:
-        return ["loss_objective", "loss_trust_region", "loss_entropy", "loss_critic", "entropy",
-                "ratio_mean", "ratio_max", "ratio_min", "log_ratio_abs"]
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(**self._estimator_keys())
-
-    def _estimator_keys(self) -> dict[str, NestedKey]:
-        return {name: getattr(self.tensor_keys, name) for name in self._ESTIMATOR_KEYS}
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> BBRLLoss:
         """A TorchRL value estimator on the context critic (default ``TD0`` with ``gamma=1``).
@@ -219,9 +186,6 @@ class BBRLLoss(LossModule):
         return self
 
     # ------------------------------------------------------------ pieces
-    def _old_policy(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        return stored_policy(tensordict, self.tensor_keys.loc, self.tensor_keys.scale_tril)
-
     def advantage(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``R - V(context)`` ``[N, 1]`` from the value estimator (computed if missing),
         standardised over the batch with ``normalize_advantage``."""
@@ -253,39 +217,12 @@ class BBRLLoss(LossModule):
         """Objective, trust-region and entropy losses with diagnostics (``tensordict``: a
         batch or its :meth:`actor_inputs`)."""
         inputs = tensordict if isinstance(tensordict, BBRLActorInputs) else self.actor_inputs(tensordict)
-        _, proj = self._projection_of_current(inputs, step, mean_only=self.set_variance)
+        proj = self._project_current(inputs.actor_in, inputs.old_loc, inputs.old_scale, step,
+                                     mean_only=self.set_variance)
         log_ratio = _log_prob(inputs.params, proj.loc, proj.scale_tril) - inputs.old_log_prob
         ratio = torch.exp(log_ratio)
         loss_objective = -ratio_gain(ratio, inputs.advantage, self.clip_epsilon).mean()
-        with torch.no_grad():
-            result = TensorDict(
-                {
-                    "loss_objective": loss_objective,
-                    "loss_trust_region": proj.trust_region_loss,
-                    "loss_entropy": -self.entropy_coef * proj.entropy.mean(),
-                    "entropy": proj.entropy.detach().mean(),
-                    "ratio_mean": ratio.mean(),
-                    "ratio_max": ratio.max(),
-                    "ratio_min": ratio.min(),
-                    "log_ratio_abs": log_ratio.abs().mean(),
-                },
-                batch_size=[],
-            )
-        for name, value in proj.diagnostics.items():
-            result.set(name, value)
-        return result
-
-    def _projection_of_current(self, inputs: BBRLActorInputs, step: int | None, mean_only: bool):
-        keys = self.tensor_keys
-        loc, scale_tril = distribution_params(self.actor_network, inputs.actor_in, keys.loc, keys.scale_tril)
-        shared = shared_rows(scale_tril, loc.ndim - 1)
-        if shared is not None:
-            scale_tril = shared
-        old_scale = old_factor_like(inputs.old_loc, inputs.old_scale, shared is not None)
-        step = int(self.iteration) if step is None else step
-        proj = project_policy(self.projection, loc, scale_tril, inputs.old_loc, old_scale, step=step,
-                              mean_only_trust_region=mean_only)
-        return loc, proj
+        return self._actor_result(loss_objective, proj, ratio, log_ratio)
 
     @torch.no_grad()
     def projected_scale_tril(self, tensordict: TensorDictBase | BBRLActorInputs,
@@ -293,7 +230,8 @@ class BBRLLoss(LossModule):
         """The shared factor ``[P, P]`` of the current policy projected around the old one
         (``set_variance``: what the covariance is set to after a policy step)."""
         inputs = tensordict if isinstance(tensordict, BBRLActorInputs) else self.actor_inputs(tensordict)
-        _, proj = self._projection_of_current(inputs, step, mean_only=True)
+        proj = self._project_current(inputs.actor_in, inputs.old_loc, inputs.old_scale, step,
+                                     mean_only=True)
         if proj.scale_tril.ndim != 2:
             raise ValueError("set_variance needs a shared (non-contextual) covariance")
         return proj.scale_tril

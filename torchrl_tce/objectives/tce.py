@@ -9,22 +9,15 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_tce.layout import batch_scalar, require
 from torchrl_tce.modules.prodmp import ProDMP, SegmentBasis
+from torchrl_tce.objectives.episodic import ProjectedEpisodicLoss
 from torchrl_tce.objectives.projected import (
     all_rows_equal,
-    check_clip_epsilon,
-    check_coefficients,
-    distribution_params,
-    old_factor_like,
-    project_policy,
     ratio_gain,
-    shared_rows,
-    stored_policy,
 )
 from torchrl_tce.projections import BaseProjection
 from torchrl_tce.value import SegmentAdvantage
@@ -64,12 +57,8 @@ class ActorInputs(NamedTuple):
             self.positions[index],
         )
 
-    def old_scale_tril(self, shared: bool) -> torch.Tensor:
-        """The old factor in the layout of the new one: ``[P, P]`` if ``shared`` else per row."""
-        return old_factor_like(self.old_loc, self.old_scale, shared)
 
-
-class TCELoss(LossModule):
+class TCELoss(ProjectedEpisodicLoss):
     """TCE loss: trust-region projected policy scored on trajectory segments, and its critic.
 
     Per episode ``n`` the actor gives ``(mu, L) = pi(context)``; the projection layer maps it to
@@ -193,24 +182,12 @@ class TCELoss(LossModule):
         segment_reg: float = 1e-4,
         clip_epsilon: float | None = None,
     ) -> None:
-        super().__init__()
-        if not isinstance(projection, BaseProjection):
-            raise TypeError(f"projection must be a BaseProjection, got {type(projection).__name__}")
         if not isinstance(prodmp, ProDMP):
             raise TypeError(f"prodmp must be a ProDMP, got {type(prodmp).__name__}")
-        check_coefficients(entropy_coef=entropy_coef, critic_coef=critic_coef, segment_reg=segment_reg)
-        self.clip_epsilon = check_clip_epsilon(clip_epsilon)
-        self.actor_network = actor_network
-        self.critic_network = critic_network
+        super().__init__(actor_network, critic_network, projection, entropy_coef=entropy_coef,
+                         critic_coef=critic_coef, clip_epsilon=clip_epsilon, segment_reg=segment_reg)
         self.prodmp = prodmp
-        self.projection = projection
-        self.entropy_coef = float(entropy_coef)
-        self.critic_coef = float(critic_coef)
         self.segment_reg = float(segment_reg)
-        self.register_buffer("iteration", torch.zeros((), dtype=torch.int64))
-        critic_out = getattr(critic_network, "out_keys", None)
-        if critic_out is not None and len(critic_out) == 1:
-            self.set_keys(value=critic_out[0])
 
     # ------------------------------------------------------------ keys
     @property
@@ -219,18 +196,6 @@ class TCELoss(LossModule):
         found = [*self.actor_network.in_keys, keys.loc, keys.scale_tril, keys.action,
                  keys.init_time, keys.init_pos, keys.init_vel, *self.value_estimator.in_keys]
         return list(dict.fromkeys(found))
-
-    @property
-    def out_keys(self) -> list[NestedKey]:
-        return ["loss_objective", "loss_trust_region", "loss_entropy", "loss_critic", "entropy",
-                "ratio_mean", "ratio_max", "ratio_min", "log_ratio_abs"]
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(**self._estimator_keys())
-
-    def _estimator_keys(self) -> dict[str, NestedKey]:
-        return {name: getattr(self.tensor_keys, name) for name in self._ESTIMATOR_KEYS}
 
     # ------------------------------------------------------------ value estimator
     def make_value_estimator(self, value_type=None, **hyperparams) -> TCELoss:
@@ -315,10 +280,6 @@ class TCELoss(LossModule):
         """Log-likelihood ``[N, K]`` of the episodes' segment positions under ``N(loc, L L^T)``."""
         return self._log_prob(*self._segment_terms(tensordict), loc, scale_tril)
 
-    def _old_policy(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """The stored old policy; its factor ``[P, P]`` when every episode has the same one."""
-        return stored_policy(tensordict, self.tensor_keys.loc, self.tensor_keys.scale_tril)
-
     @torch.no_grad()
     def _old_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
         return self.segment_log_prob(tensordict, *self._old_policy(tensordict))
@@ -336,10 +297,6 @@ class TCELoss(LossModule):
             cached = self._old_log_prob(tensordict)
             tensordict.set(key, cached)
         return cached
-
-    def _distribution_params(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        keys = self.tensor_keys
-        return distribution_params(self.actor_network, tensordict, keys.loc, keys.scale_tril)
 
     def actor_inputs(self, tensordict: TensorDictBase) -> ActorInputs:
         """Everything :meth:`actor_loss` reads from ``tensordict`` that does not depend on the
@@ -371,41 +328,16 @@ class TCELoss(LossModule):
         :attr:`iteration`) is passed to the projection's entropy schedule.
         """
         inputs = tensordict if isinstance(tensordict, ActorInputs) else self.actor_inputs(tensordict)
-        loc, scale_tril = self._distribution_params(inputs.actor_in)
-        shared_scale = shared_rows(scale_tril, loc.ndim - 1)
-        if shared_scale is not None:
-            scale_tril = shared_scale
-        old_loc, old_scale = inputs.old_loc, inputs.old_scale_tril(shared_scale is not None)
-        step = int(self.iteration) if step is None else step
-        proj = project_policy(self.projection, loc, scale_tril, old_loc, old_scale, step=step)
+        proj = self._project_current(inputs.actor_in, inputs.old_loc, inputs.old_scale, step)
         logp = self._log_prob(inputs.segments, inputs.positions, proj.loc, proj.scale_tril)
-        advantage, valid = inputs.advantage, inputs.valid
+        valid = inputs.valid
         log_ratio = logp - inputs.old_log_prob
         ratio = torch.exp(log_ratio)
-        count = valid.sum().clamp_min(1)
-        gain = torch.where(valid, ratio_gain(ratio, advantage, self.clip_epsilon), torch.zeros_like(ratio))
-        loss_objective = -gain.sum() / count
-        loss_trust_region = proj.trust_region_loss
-        entropy = proj.entropy
-        with torch.no_grad():
-            valid_ratio = ratio[valid]
-            result = TensorDict(
-                {
-                    "loss_objective": loss_objective,
-                    "loss_trust_region": loss_trust_region,
-                    "loss_entropy": -self.entropy_coef * entropy.mean(),
-                    "entropy": entropy.detach().mean(),
-                    "ratio_mean": valid_ratio.mean(),
-                    "ratio_max": valid_ratio.max(),
-                    "ratio_min": valid_ratio.min(),
-                    "log_ratio_abs": log_ratio[valid].abs().mean(),
-                    "segments_valid": valid.to(ratio.dtype).mean(),
-                },
-                batch_size=[],
-            )
-        for name, value in proj.diagnostics.items():
-            result.set(name, value)
-        return result
+        gain = torch.where(valid, ratio_gain(ratio, inputs.advantage, self.clip_epsilon),
+                           torch.zeros_like(ratio))
+        loss_objective = -gain.sum() / valid.sum().clamp_min(1)
+        return self._actor_result(loss_objective, proj, ratio[valid], log_ratio[valid],
+                                  segments_valid=valid.to(ratio.dtype).mean())
 
     def critic_loss(self, tensordict: TensorDictBase) -> TensorDict:
         """Masked MSE of the step values against the value targets."""

@@ -230,17 +230,14 @@ class ProDMP(nn.Module):
                              f"low < high, got {tuple(bound)}")
         return low, high
 
-    def clip_timing(self, params: torch.Tensor) -> torch.Tensor:
-        """``params`` with the learned duration and delay clamped into their bounds."""
-        if self.tau_bound is None and self.delay_bound is None:
-            return params
-        timing = []
+    def clipped_timing(self, params: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
+        """:meth:`split_timing` with the learned duration and delay clamped into their bounds."""
         tau, delay, shape = self.split_timing(params)
-        if tau is not None:
-            timing.append(tau if self.tau_bound is None else tau.clamp(*self.tau_bound))
-        if delay is not None:
-            timing.append(delay if self.delay_bound is None else delay.clamp(*self.delay_bound))
-        return torch.cat([torch.stack(timing, -1), shape], -1)
+        if tau is not None and self.tau_bound is not None:
+            tau = tau.clamp(*self.tau_bound)
+        if delay is not None and self.delay_bound is not None:
+            delay = delay.clamp(*self.delay_bound)
+        return tau, delay, shape
 
     def timing_violation(self, params: torch.Tensor) -> torch.Tensor:
         """``[*]``: summed distance of the learned duration and delay outside their bounds
@@ -432,7 +429,7 @@ class ProDMP(nn.Module):
         (a learned duration and delay clamped into ``tau_bound`` / ``delay_bound`` first)."""
         if self.validate_args:
             self._check_params("params", params)
-        tau, delay, shape = self.split_timing(self.clip_timing(params))
+        tau, delay, shape = self.clipped_timing(params)
         pos = self.linear_map(times, init_time, init_pos, init_vel, tau=tau, delay=delay).apply(shape)
         vel = self.linear_map(times, init_time, init_pos, init_vel, derivative=True, tau=tau,
                               delay=delay).apply(shape)
