@@ -80,6 +80,9 @@ def test_sweep_resumes_a_killed_run_and_never_repeats_a_finished_one(tmp_path):
 
     again = run_sweep(load_sweep(path), log=lambda _: None)  # nothing left to run
     assert [row["status"] for row in again] == ["finished", "finished"]
+    # a skipped run keeps its own training time (from final_eval.json), not the sweep's 0 s
+    assert [row["wall_s"] for row in again] == [0.0, 0.0]
+    assert all(0 < row["train_s"] == float(r["train_s"]) for row, r in zip(again, results))
 
 
 @pytest.mark.parametrize("fields, name", [
@@ -203,3 +206,16 @@ def test_results_table_carries_the_task_metrics(tmp_path):
         table = list(csv.DictReader(handle))
     assert [float(r["max_height"]) for r in table] == [1.61, 1.72]
     assert {"goal_dist", "success", "return"} <= set(table[0])
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "configs/sweeps").glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_sweeps_plan_distinct_runs_of_their_grid(path, monkeypatch):
+    """Every sweep file in configs/sweeps loads, and every (config, task, seed) of its grid
+    resolves to a valid run config with a folder of its own."""
+    monkeypatch.chdir(ROOT)  # the sweep files name their configs relative to the repository
+    sweep = load_sweep(path)
+    runs = plan_runs(sweep)
+    tasks = sweep.tasks or [None]
+    assert len(runs) == len(sweep.configs) * len(tasks) * len(sweep.seeds)
+    assert len({run.run_dir for run in runs}) == len(runs)
+    assert all(run.run_dir.is_relative_to(sweep.root) for run in runs)

@@ -44,8 +44,10 @@ from torchrl_tce.trainers.plotting import read_history
 
 __all__ = ["RunSpec", "SweepConfig", "load_sweep", "plan_runs", "run_sweep"]
 
+# wall_s: this sweep's process time for the run (0 when skipped); train_s: the run's own training
+# time from its final_eval.json, summed over every piece it was trained in
 RESULT_FIELDS = ["config", "algorithm", "task", "seed", "status", "env_steps", "success", "return",
-                 "wall_s", "run_dir"]
+                 "train_s", "wall_s", "run_dir"]
 
 
 @dataclass
@@ -187,12 +189,15 @@ def _train(run: RunSpec, overrides: list[str], log) -> dict:
 
 def _result(run: RunSpec, status: str, wall: float) -> dict:
     row = {"config": Path(run.config).stem, "algorithm": run.algorithm, "task": run.task, "seed": run.seed,
-           "status": status, "env_steps": None, "success": None, "return": None, "wall_s": round(wall, 1),
+           "status": status, "env_steps": None, "success": None, "return": None, "train_s": None,
+           "wall_s": round(wall, 1),
            "run_dir": str(run.run_dir)}
     if run.finished:
         final = json.loads((run.run_dir / "final_eval.json").read_text())
-        row.update(env_steps=final["env_steps"], success=final["success"], **{"return": final["return"]})
-        known = {"env", "algorithm", "seed", "env_steps", "iteration", "episodes", "eval_seed", "success", "return"}
+        row.update(env_steps=final["env_steps"], success=final["success"], train_s=final.get("train_seconds"),
+                   **{"return": final["return"]})
+        known = {"env", "algorithm", "seed", "env_steps", "iteration", "episodes", "eval_seed", "success", "return",
+                 "train_seconds"}
         row.update({key: value for key, value in final.items() if key not in known})  # task metrics
     return row
 

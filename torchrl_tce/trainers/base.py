@@ -379,11 +379,13 @@ class Trainer:
     def final_evaluation(self) -> dict[str, Any]:
         """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
         drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
-        ``final_eval.json``."""
+        ``final_eval.json`` with the run's training time (``train_seconds``: collection, updates
+        and evaluations, summed over resumed pieces)."""
         cfg = self.cfg.eval
         measured = self.evaluate_episodes(episodes=cfg.final_episodes, seed=cfg.final_seed)
         result = {"env": self.cfg.env.name, "algorithm": self.cfg.algorithm, "seed": self.cfg.seed,
                   "env_steps": self.env_steps, "iteration": self.iteration,
-                  "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed, **measured}
+                  "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed,
+                  "train_seconds": round(self.train_seconds, 1), **measured}
         write_text_atomic(json.dumps(result, indent=2) + "\n", self.out_dir / "final_eval.json")
         return result
