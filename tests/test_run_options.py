@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, make_components
-from torchrl_tce.trainers.config import invalid_trajectory_rule
+from torchrl_tce.trainers.config import context_rule, invalid_trajectory_rule
 from torchrl_tce.trainers.interaction import make_interaction
 from torchrl_tce.trainers.tce import linear_lr_factor
 
@@ -196,6 +196,44 @@ def test_invalid_trajectory_rule_reaches_the_envs(tmp_path, path, override, rule
     assert invalid_trajectory_rule(cfg) == rule
     env = make_interaction(cfg).env_fn(0)()
     assert env.tracking_env.invalid_trajectory == rule
+
+
+@pytest.mark.parametrize("path, override, context", [
+    ("configs/tce_point_mass.yaml", None, "full"),
+    ("configs/bbrl_cov_point_mass.yaml", None, "task"),
+    ("configs/sac_mp_point_mass.yaml", None, "task"),
+    ("configs/tce_point_mass.yaml", "env.context=task", "task"),
+    ("configs/bbrl_cov_point_mass.yaml", "env.context=full", "full"),
+])
+def test_context_choice_reaches_the_envs_and_the_policy(tmp_path, path, override, context):
+    """Null picks the algorithm's official policy input (TCE: the whole reset observation,
+    BBRL / SAC over MP parameters: the task's context entries); the envs and the policy
+    network are built with it."""
+    cfg = load_config(path, [f"log.out_dir={tmp_path}", *([override] if override else [])])
+    assert context_rule(cfg) == context
+    env = make_interaction(cfg).env_fn(0)()
+    task = env.tracking_env.task
+    obs_dim, mask = task.observation_space.shape[0], torch.as_tensor(task.context_mask)
+    assert int(mask.sum()) < obs_dim  # the point mass's context is its goal
+    expected = obs_dim if context == "full" else int(mask.sum())
+    observation = env.reset()["observation"]
+    assert observation.shape == env.observation_spec["observation"].shape == (expected,)
+    other = "task" if context == "full" else "full"
+    other_cfg = load_config(path, [f"log.out_dir={tmp_path}", f"env.context={other}"])
+    other_obs = make_interaction(other_cfg).env_fn(0)().reset()["observation"]
+    full, task_part = (observation, other_obs) if context == "full" else (other_obs, observation)
+    torch.testing.assert_close(full[mask], task_part)  # same episode: the context is a part of it
+    if cfg.algorithm != "sac_mp":
+        parts = make_components(cfg, env=env)
+        first = next(m for m in parts.policy_net.modules() if isinstance(m, torch.nn.Linear))
+        assert first.in_features == expected
+
+
+def test_context_is_for_episodic_algorithms(tmp_path):
+    with pytest.raises(ConfigError, match=r"env\.context.*episodic algorithms only"):
+        load_config("configs/ppo_point_mass.yaml", ["env.context=full", f"log.out_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match=r"env\.context.*one of"):
+        load_config("configs/tce_point_mass.yaml", ["env.context=masked", f"log.out_dir={tmp_path}"])
 
 
 def test_invalid_trajectory_is_for_episodic_algorithms(tmp_path):

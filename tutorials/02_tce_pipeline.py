@@ -71,9 +71,12 @@ torch.manual_seed(0)
 # observation is the context plus the boundary condition (`init_time`, `init_pos`,
 # `init_vel`) the trajectory must start from. After the step, `("next", "step_obs")` holds the
 # `T + 1` per-step states and `("next", "step", ...)` the per-step rewards, flags and validity.
+# `full_context=True` makes the context the whole reset observation, which is what the paper's
+# TCE policies read (the default gives the task's context entries, here the goal, which is
+# BBRL's input); the trainer's configs choose the same way (`env.context`).
 
 # %%
-env = make_env("toy/point_mass", seed=0)
+env = make_env("toy/point_mass", seed=0, full_context=True)
 task = env.task
 T, D = task.max_episode_steps, task.num_dof
 context_dim = env.observation_spec["observation"].shape[-1]
@@ -112,7 +115,7 @@ print("the loss reads:", loss.in_keys)
 # the per-step data that TorchRL's data layout puts at the root of every transition.
 
 # %%
-env_fns = [functools.partial(make_env, "toy/point_mass", seed=seed) for seed in (1, 2)]
+env_fns = [functools.partial(make_env, "toy/point_mass", seed=seed, full_context=True) for seed in (1, 2)]
 collector = MultiSyncCollector(env_fns, policy, frames_per_batch=EPISODES,
                                total_frames=EPISODES * ITERATIONS,
                                exploration_type=ExplorationType.RANDOM,
@@ -166,7 +169,7 @@ if not FAST:
 # sample.
 
 # %%
-single = Collector(make_env("toy/point_mass", seed=3), policy, frames_per_batch=16, total_frames=16,
+single = Collector(make_env("toy/point_mass", seed=3, full_context=True), policy, frames_per_batch=16, total_frames=16,
                    postproc=drop_reset_copies(), auto_register_policy_transforms=False)
 episodes = next(iter(single)).reshape(-1)
 single.shutdown()

@@ -38,7 +38,8 @@ INVALID_TRAJECTORY_RULES = ("step_penalty", "episode_penalty", "none")
 class TrajectoryTrackingEnv(gym.Wrapper):
     """Execute a whole desired trajectory per ``step()`` with the task's own controller.
 
-    Reset returns the context observation (``obs[task.context_mask]``) and an ``info`` with
+    Reset returns the context observation (``obs[task.context_mask]``, or the whole observation
+    with ``full_context``) and an ``info`` with
     the boundary condition ``init_time`` (0.0), ``init_pos`` [D], ``init_vel`` [D] and the
     full reset observation ``observation``.
 
@@ -94,6 +95,9 @@ class TrajectoryTrackingEnv(gym.Wrapper):
             ``failure_penalty`` attribute, else :data:`DEFAULT_FAILURE_PENALTY`.
         collect_event_rewards: apply the event-reward remap of a task with a ``reward_event``.
         invalid_trajectory: one of :data:`INVALID_TRAJECTORY_RULES` (above).
+        full_context: the context is the whole observation, not the task's ``context_mask``
+            entries (the paper's TCE policies read the whole reset observation, BBRL's the
+            context entries).
 
     Example:
         >>> import numpy as np
@@ -110,6 +114,7 @@ class TrajectoryTrackingEnv(gym.Wrapper):
         self, task: gym.Env, failure_penalty: float | None = None,
         collect_event_rewards: bool = True,
         invalid_trajectory: str = "step_penalty",
+        full_context: bool = False,
     ) -> None:
         if invalid_trajectory not in INVALID_TRAJECTORY_RULES:
             raise ValueError(f"invalid_trajectory must be one of {INVALID_TRAJECTORY_RULES}, "
@@ -128,6 +133,8 @@ class TrajectoryTrackingEnv(gym.Wrapper):
             raise ValueError(
                 f"task context_mask must have shape ({self.obs_dim},), got {self.context_mask.shape}"
             )
+        if full_context:
+            self.context_mask = np.ones(self.obs_dim, dtype=bool)
         if failure_penalty is None:
             failure_penalty = getattr(task, "failure_penalty", DEFAULT_FAILURE_PENALTY)
         self.failure_penalty = float(failure_penalty)

@@ -212,6 +212,7 @@ def make_env(
     collect_event_rewards: bool = True,
     invalid_trajectory: str = "step_penalty",
     learned_timing: bool = False,
+    full_context: bool = False,
     **task_kwargs: Any,
 ) -> EnvBase:
     """Build a TorchRL env for a task, episodic (one trajectory per step) or step-based.
@@ -234,6 +235,8 @@ def make_env(
             ``"none"`` (see :class:`TrajectoryTrackingEnv`).
         learned_timing: episodic mode only: the action carries the learned duration / delay's
             ``timing_violation`` (see :class:`~torchrl_tce.envs.torchrl_env.EpisodicEnv`).
+        full_context: episodic mode only: the ``observation`` (context) is the whole reset
+            observation instead of the task's context entries (``task.context_mask``).
         **task_kwargs: passed to the task constructor.
 
     Raises:
@@ -248,15 +251,16 @@ def make_env(
     if mode == "step":
         if failure_penalty is not None:
             raise ValueError("failure_penalty applies to mode='episodic' only")
-        if not collect_event_rewards or invalid_trajectory != "step_penalty" or learned_timing:
-            raise ValueError("collect_event_rewards, invalid_trajectory and learned_timing apply to "
-                             "mode='episodic' only")
+        if not collect_event_rewards or invalid_trajectory != "step_penalty" or learned_timing or full_context:
+            raise ValueError("collect_event_rewards, invalid_trajectory, learned_timing and full_context "
+                             "apply to mode='episodic' only")
         return make_step_env(name, device=device, seed=seed, **task_kwargs)
     if mode != "episodic":
         raise ValueError(f"mode must be 'episodic' or 'step', got {mode!r}")
     tracking = TrajectoryTrackingEnv(
         make_task(name, **task_kwargs), failure_penalty=failure_penalty,
         collect_event_rewards=collect_event_rewards, invalid_trajectory=invalid_trajectory,
+        full_context=full_context,
     )
     env = EpisodicEnv(tracking, device=device, learned_timing=learned_timing)
     if seed is not None:

@@ -26,7 +26,7 @@ from torchrl_tce.projections import (
     gaussian_entropy,
     make_projection,
 )
-from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig
+from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig, episodic_env_kwargs
 from torchrl_tce.transforms import SegmentSampler
 from torchrl_tce.value import SegmentAdvantage
 
@@ -257,7 +257,7 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
         (50, 8, 9)
     """
     if env is None:
-        env = make_env(cfg.env.name, **dict(cfg.env.task_kwargs))
+        env = make_env(cfg.env.name, **episodic_env_kwargs(cfg))
     info = task_info(env)
     prodmp = make_prodmp(cfg, info)
     policy_net = make_policy_net(cfg, info, prodmp)

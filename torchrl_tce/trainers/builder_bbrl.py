@@ -23,7 +23,7 @@ from torchrl_tce.trainers.builder import (
     num_iterations,
     task_info,
 )
-from torchrl_tce.trainers.config import DTYPES, RunConfig
+from torchrl_tce.trainers.config import DTYPES, RunConfig, episodic_env_kwargs
 
 __all__ = ["BBRLComponents", "make_bbrl"]
 
@@ -74,7 +74,7 @@ def make_bbrl(cfg: RunConfig, env: EnvBase | None = None,
         ('BBRLLoss', True)
     """
     if env is None:
-        env = make_env(cfg.env.name, **dict(cfg.env.task_kwargs))
+        env = make_env(cfg.env.name, **episodic_env_kwargs(cfg))
     info = task_info(env)
     prodmp = make_prodmp(cfg, info)
     policy_net = make_policy_net(cfg, info, prodmp)

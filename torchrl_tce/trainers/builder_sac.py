@@ -20,7 +20,7 @@ from torchrl_tce.modules.init import orthogonal_init_
 from torchrl_tce.modules.pink_noise import PinkNoiseModule
 from torchrl_tce.modules.prodmp import ProDMPModule
 from torchrl_tce.trainers.builder import TaskInfo, make_critic_mlp, make_prodmp, task_info
-from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig
+from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig, episodic_env_kwargs
 from torchrl_tce.trainers.interaction import make_step_training_env
 
 __all__ = ["SACComponents", "SACMPComponents", "SACStepComponents", "make_sac", "make_sac_mp", "make_sac_step"]
@@ -87,7 +87,7 @@ def make_sac_mp(cfg: RunConfig, env: EnvBase | None = None,
     if cfg.algorithm != "sac_mp":
         raise ValueError(f"make_sac_mp builds sac_mp, not {cfg.algorithm!r}")
     if env is None:
-        env = make_env(cfg.env.name, **dict(cfg.env.task_kwargs))
+        env = make_env(cfg.env.name, **episodic_env_kwargs(cfg))
     info = task_info(env)
     prodmp = make_prodmp(cfg, info)
     num_params = prodmp.num_params

@@ -38,6 +38,10 @@ class EnvConfig:
     # original black-box execution of the official BBRL runs) or "none"; null: the algorithm's
     # official rule (episode_penalty for bbrl and sac_mp, step_penalty for tce)
     invalid_trajectory: str | None = None
+    # episodic tasks: what the policy reads at reset: "full" (the whole observation: the paper's
+    # TCE runs) or "task" (the task's context entries, e.g. box and target pose: the official
+    # BBRL runs); null: the algorithm's official choice (full for tce, task for bbrl and sac_mp)
+    context: str | None = None
 
 
 @dataclass
@@ -266,6 +270,7 @@ EPISODIC_ALGORITHMS = ("tce", "bbrl", "sac_mp")
 BACKENDS = ("local", "ray")
 STEP_ALGORITHMS = ("ppo", "trpl", "gsde", "sac", "pink")
 ALGORITHMS = EPISODIC_ALGORITHMS + STEP_ALGORITHMS
+CONTEXTS = ("full", "task")
 
 
 def invalid_trajectory_rule(cfg: RunConfig) -> str:
@@ -275,6 +280,21 @@ def invalid_trajectory_rule(cfg: RunConfig) -> str:
     if cfg.env.invalid_trajectory is not None:
         return cfg.env.invalid_trajectory
     return "episode_penalty" if cfg.algorithm in ("bbrl", "sac_mp") else "step_penalty"
+
+
+def context_rule(cfg: RunConfig) -> str:
+    """``env.context``, or the algorithm's official choice when it is null: the whole reset
+    observation for TCE, the task's context entries for BBRL and SAC over MP parameters."""
+    if cfg.env.context is not None:
+        return cfg.env.context
+    return "task" if cfg.algorithm in ("bbrl", "sac_mp") else "full"
+
+
+def episodic_env_kwargs(cfg: RunConfig) -> dict[str, Any]:
+    """The :func:`~torchrl_tce.envs.make_env` arguments of an episodic run's envs."""
+    return {"invalid_trajectory": invalid_trajectory_rule(cfg),
+            "learned_timing": cfg.mp.learn_tau or cfg.mp.learn_delay,
+            "full_context": context_rule(cfg) == "full", **dict(cfg.env.task_kwargs)}
 ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 
@@ -317,6 +337,10 @@ def validate(cfg: RunConfig) -> RunConfig:
              f"must be one of {INVALID_TRAJECTORY_RULES} or null (the algorithm's rule)")
     _require(cfg.env.invalid_trajectory is None or cfg.algorithm in EPISODIC_ALGORITHMS,
              "env.invalid_trajectory", "applies to the episodic algorithms only")
+    _require(cfg.env.context in (None, *CONTEXTS), "env.context",
+             f"must be one of {CONTEXTS} or null (the algorithm's choice)")
+    _require(cfg.env.context is None or cfg.algorithm in EPISODIC_ALGORITHMS,
+             "env.context", "applies to the episodic algorithms only")
     for flag in ("learn_tau", "learn_delay"):
         if getattr(cfg.mp, flag):
             _require(cfg.algorithm == "bbrl", f"mp.{flag}",

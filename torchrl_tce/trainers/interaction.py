@@ -11,7 +11,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, TransformedEnv, gSDENoise
 
 from torchrl_tce.envs import drop_reset_copies, make_env, make_step_env, make_task
-from torchrl_tce.trainers.config import STEP_ALGORITHMS, RunConfig, invalid_trajectory_rule
+from torchrl_tce.trainers.config import STEP_ALGORITHMS, RunConfig, episodic_env_kwargs
 
 __all__ = ["EpisodicInteraction", "StepInteraction", "make_interaction", "make_step_training_env"]
 
@@ -35,10 +35,7 @@ class EpisodicInteraction:
 
     def env_fn(self, seed: int):
         """A picklable env factory whose env draws its first episode from ``seed``."""
-        return functools.partial(make_env, self.cfg.env.name, seed=seed,
-                                 invalid_trajectory=invalid_trajectory_rule(self.cfg),
-                                 learned_timing=self.cfg.mp.learn_tau or self.cfg.mp.learn_delay,
-                                 **dict(self.cfg.env.task_kwargs))
+        return functools.partial(make_env, self.cfg.env.name, seed=seed, **episodic_env_kwargs(self.cfg))
 
     @property
     def frames_per_batch(self) -> int:
