@@ -19,6 +19,7 @@ from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.init import orthogonal_init_
 from torchrl_tce.modules.normalization import RunningNorm
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
+from torchrl_tce.modules.step_time import AppendStepTime
 from torchrl_tce.objectives import TCELoss
 from torchrl_tce.projections import (
     BaseProjection,
@@ -26,7 +27,13 @@ from torchrl_tce.projections import (
     gaussian_entropy,
     make_projection,
 )
-from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig, episodic_env_kwargs
+from torchrl_tce.trainers.config import (
+    ACTIVATIONS,
+    DTYPES,
+    RunConfig,
+    episodic_env_kwargs,
+    step_time_rule,
+)
 from torchrl_tce.transforms import SegmentSampler
 from torchrl_tce.value import SegmentAdvantage
 
@@ -115,14 +122,18 @@ class TCEComponents(EpisodicComponents):
     :class:`EpisodicComponents`:
 
     Attributes:
-        critic: the step critic, reading ``("next", "step_obs")`` through :attr:`obs_norm`
-            and writing ``("next", "step_value")``.
+        critic: the step critic, reading ``("next", "step_obs")`` through :attr:`critic_input`
+            and :attr:`obs_norm` and writing ``("next", "step_value")``.
+        critic_input: what the critic reads of the states ``[*, T + 1, O]``: with
+            ``critic.step_time`` each state's time appended (:class:`AppendStepTime`), else
+            the states themselves.
         obs_norm: running mean / std of the critic's input (updated by :meth:`prepare`).
         critic_mlp: the critic's network after :attr:`obs_norm` (``critic`` runs both).
         loss: the :class:`~torchrl_tce.objectives.TCELoss` (with its value estimator).
         sampler: the :class:`~torchrl_tce.transforms.SegmentSampler`.
     """
 
+    critic_input: nn.Module
     obs_norm: RunningNorm
     critic_mlp: nn.Module
     sampler: SegmentSampler
@@ -135,14 +146,15 @@ class TCEComponents(EpisodicComponents):
     def update_obs_norm(self, batch: TensorDictBase) -> None:
         """Merges the batch's reached per-step states into the critic's input statistics."""
         valid = require(batch, self.loss.tensor_keys.valid, "the episodic env")
-        self.obs_norm.update(require(batch, STEP_OBS_KEY, "the episodic env"), state_mask(valid))
+        states = self.critic_input(require(batch, STEP_OBS_KEY, "the episodic env"))
+        self.obs_norm.update(states, state_mask(valid))
 
     def critic_loss_fn(self, batch: TensorDictBase):
         """The critic's loss on the episodes ``index`` of a prepared batch, as a function of
         ``index``; the critic's input is normalised once (the statistics are fixed here)."""
         keys = self.loss.tensor_keys
         with torch.no_grad():
-            states = self.obs_norm(require(batch, STEP_OBS_KEY, "the episodic env"))
+            states = self.obs_norm(self.critic_input(require(batch, STEP_OBS_KEY, "the episodic env")))
         targets = require(batch, keys.value_target, "the value estimator")
         valid = require(batch, keys.valid, "the episodic env")
 
@@ -262,9 +274,11 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     prodmp = make_prodmp(cfg, info)
     policy_net = make_policy_net(cfg, info, prodmp)
     actor, policy = make_mp_actor(policy_net, prodmp, info.num_steps)
-    obs_norm = RunningNorm(info.state_dim)
-    critic_mlp = make_critic_mlp(cfg, info.state_dim)
-    critic = TensorDictModule(nn.Sequential(obs_norm, critic_mlp), in_keys=[STEP_OBS_KEY],
+    critic_input = AppendStepTime(info.dt) if step_time_rule(cfg) else nn.Identity()
+    input_dim = info.state_dim + int(step_time_rule(cfg))
+    obs_norm = RunningNorm(input_dim)
+    critic_mlp = make_critic_mlp(cfg, input_dim)
+    critic = TensorDictModule(nn.Sequential(critic_input, obs_norm, critic_mlp), in_keys=[STEP_OBS_KEY],
                               out_keys=[STEP_VALUE_KEY])
     loss = TCELoss(actor, critic, prodmp,
                    make_projection_of(cfg, prodmp.num_params, num_iterations(cfg, info)),
@@ -278,5 +292,6 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     dtype = DTYPES[cfg.train.dtype]
     loss.to(device=device, dtype=dtype)  # the running statistics stay float64 (RunningNorm)
     return TCEComponents(info=info, prodmp=prodmp, policy_net=policy_net, actor=actor, policy=policy,
-                         critic=critic, obs_norm=obs_norm, critic_mlp=critic_mlp, loss=loss,
+                         critic=critic, critic_input=critic_input, obs_norm=obs_norm,
+                         critic_mlp=critic_mlp, loss=loss,
                          sampler=sampler, device=device, dtype=dtype)

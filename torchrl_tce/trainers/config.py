@@ -98,6 +98,9 @@ class CriticConfig:
     # "default" (PyTorch's Linear init) or "orthogonal" (gain sqrt(2) on the hidden layers,
     # 1 on the output layer, zero biases)
     init: str = "default"
+    # TCE's step critic: each state's time (j * dt) is an input beside the observation, as in
+    # the paper's runs; null: true for tce (the other algorithms have no step critic)
+    step_time: bool | None = None
 
 
 @dataclass
@@ -290,6 +293,11 @@ def context_rule(cfg: RunConfig) -> str:
     return "task" if cfg.algorithm in ("bbrl", "sac_mp") else "full"
 
 
+def step_time_rule(cfg: RunConfig) -> bool:
+    """``critic.step_time``, or true for TCE's step critic when it is null."""
+    return cfg.algorithm == "tce" if cfg.critic.step_time is None else bool(cfg.critic.step_time)
+
+
 def episodic_env_kwargs(cfg: RunConfig) -> dict[str, Any]:
     """The :func:`~torchrl_tce.envs.make_env` arguments of an episodic run's envs."""
     return {"invalid_trajectory": invalid_trajectory_rule(cfg),
@@ -337,6 +345,8 @@ def validate(cfg: RunConfig) -> RunConfig:
              f"must be one of {INVALID_TRAJECTORY_RULES} or null (the algorithm's rule)")
     _require(cfg.env.invalid_trajectory is None or cfg.algorithm in EPISODIC_ALGORITHMS,
              "env.invalid_trajectory", "applies to the episodic algorithms only")
+    _require(not cfg.critic.step_time or cfg.algorithm == "tce", "critic.step_time",
+             "applies to TCE's step critic only (algorithm tce)")
     _require(cfg.env.context in (None, *CONTEXTS), "env.context",
              f"must be one of {CONTEXTS} or null (the algorithm's choice)")
     _require(cfg.env.context is None or cfg.algorithm in EPISODIC_ALGORITHMS,
