@@ -54,6 +54,7 @@ from torchrl_tce.layout import state_mask
 from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.normalization import RunningNorm
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
+from torchrl_tce.modules.step_time import AppendStepTime
 from torchrl_tce.objectives import TCELoss
 from torchrl_tce.projections import make_projection
 from torchrl_tce.transforms import SegmentSampler
@@ -91,13 +92,17 @@ print(policy)
 # ## Critic, loss, value estimator, segments
 #
 # The critic is step-based: it reads the per-step states where the env put them and writes one
-# value per state. Its input is normalised with running statistics that the loop updates
-# explicitly (a forward pass inside the loss never moves them).
+# value per state. `AppendStepTime` adds each state's time `j dt` to it: the return still to come
+# depends on the time left, which the observation does not carry. The input is normalised with
+# running statistics that the loop updates explicitly (a forward pass inside the loss never
+# moves them).
 
 # %%
-obs_norm = RunningNorm(state_dim)
-critic = TensorDictModule(nn.Sequential(obs_norm, MLP(in_features=state_dim, out_features=1, num_cells=[32, 32])),
-                          in_keys=[("next", "step_obs")], out_keys=[("next", "step_value")])
+step_time = AppendStepTime(task.dt)
+obs_norm = RunningNorm(state_dim + 1)
+critic = TensorDictModule(
+    nn.Sequential(step_time, obs_norm, MLP(in_features=state_dim + 1, out_features=1, num_cells=[32, 32])),
+    in_keys=[("next", "step_obs")], out_keys=[("next", "step_value")])
 loss = TCELoss(actor, critic, mp, make_projection("kl", eps_mean=0.5, eps_cov=0.05))
 loss.make_value_estimator(ValueEstimators.GAE, gamma=1.0, lmbda=0.95)  # SegmentAdvantage
 sampler = SegmentSampler(num_steps=T, num_boundaries=10, seed=0)
@@ -129,7 +134,7 @@ optimizer = torch.optim.Adam(loss.parameters(), lr=3e-3)
 returns = []
 for iteration, batch in enumerate(collector):
     batch = batch.reshape(-1)                        # [workers, frames] -> episodes
-    obs_norm.update(batch["next", "step_obs"], state_mask(batch["next", "step", "valid"]))
+    obs_norm.update(step_time(batch["next", "step_obs"]), state_mask(batch["next", "step", "valid"]))
     sampler(batch)                                   # ("segments", "index") [N, K, 2]
     with torch.no_grad():
         loss.value_estimator(batch)                  # values, targets, ("segments", "advantage")
