@@ -9,9 +9,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-from torch.distributions import MultivariateNormal
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tests.entropy_gradient import assert_entropy_gradient
 from tests.learning import assert_learns
 from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.policy import GaussianMPPolicyNet, make_mp_actor
@@ -229,18 +229,7 @@ def test_missing_inputs_are_named():
 
 @pytest.mark.parametrize("diagonal", [False, True])
 def test_entropy_loss_carries_the_entropy_gradient(diagonal):
-    """``loss_entropy = -c_H H(pi~)`` is differentiable: at the old policy its gradient is that
-    of ``-c_H`` times the entropy of the actor's Gaussian (torch.distributions)."""
+    """``loss_entropy = -c_H H(pi~)`` is differentiable (at the old policy the projection is
+    the identity)."""
     _, net, policy, loss = make_loss(diagonal=diagonal, projection="kl", entropy_coef=0.3)
-    td = episodes(policy)
-    out = loss(td)
-    grads = torch.autograd.grad(out["loss_entropy"], list(net.parameters()), allow_unused=True)
-    params = loss.actor_network.get_dist_params(td.select(*loss.actor_network.in_keys).clone())
-    entropy = MultivariateNormal(params["loc"], scale_tril=params["scale_tril"]).entropy().mean()
-    expected = torch.autograd.grad(-0.3 * entropy, list(net.parameters()), allow_unused=True)
-    assert any(g is not None and g.abs().sum() > 0 for g in grads)
-    for got, want in zip(grads, expected):
-        if want is None:
-            assert got is None or not got.abs().any()
-        else:
-            torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-7)
+    assert_entropy_gradient(loss, net, episodes(policy))

@@ -12,6 +12,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import GAE
 
+from tests.entropy_gradient import assert_entropy_gradient
 from torchrl_tce.modules import ProDMP
 from torchrl_tce.modules.normalization import RunningNorm
 from torchrl_tce.modules.policy import CholeskyHead, GaussianMPPolicyNet, make_mp_actor
@@ -418,20 +419,7 @@ def test_early_terminated_episodes_from_the_env_end_to_end():
 
 @pytest.mark.parametrize("contextual_cov", [False, True])
 def test_entropy_loss_carries_the_entropy_gradient(contextual_cov):
-    """``loss_entropy`` is ``-c_H H(pi~)`` with its gradient: at the old policy the projection
-    is the identity, so it matches the gradient of ``-c_H`` times the mean entropy of the
-    actor's own Gaussians (torch.distributions)."""
+    """``loss_entropy`` is ``-c_H H(pi~)`` with its gradient (at the old policy the projection
+    is the identity)."""
     _, net, loss, td = setup(contextual_cov=contextual_cov)
-    out = loss(td)
-    assert out["loss_entropy"].requires_grad
-    grads = torch.autograd.grad(out["loss_entropy"], list(net.parameters()), allow_unused=True)
-    params = loss.actor_network.get_dist_params(td.select(*loss.actor_network.in_keys).clone())
-    entropy = MultivariateNormal(params["loc"], scale_tril=params["scale_tril"]).entropy().mean()
-    expected = torch.autograd.grad(-loss.entropy_coef * entropy, list(net.parameters()),
-                                   allow_unused=True)
-    assert any(g is not None and g.abs().sum() > 0 for g in grads)
-    for got, want in zip(grads, expected):
-        if want is None:
-            assert got is None or not got.abs().any()
-        else:
-            torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-7)
+    assert_entropy_gradient(loss, net, td)
