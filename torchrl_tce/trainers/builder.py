@@ -274,8 +274,9 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     prodmp = make_prodmp(cfg, info)
     policy_net = make_policy_net(cfg, info, prodmp)
     actor, policy = make_mp_actor(policy_net, prodmp, info.num_steps)
-    critic_input = AppendStepTime(info.dt) if step_time_rule(cfg) else nn.Identity()
-    input_dim = info.state_dim + int(step_time_rule(cfg))
+    step_time = step_time_rule(cfg)
+    critic_input = AppendStepTime(info.dt) if step_time else nn.Identity()
+    input_dim = info.state_dim + int(step_time)
     obs_norm = RunningNorm(input_dim)
     critic_mlp = make_critic_mlp(cfg, input_dim)
     critic = TensorDictModule(nn.Sequential(critic_input, obs_norm, critic_mlp), in_keys=[STEP_OBS_KEY],

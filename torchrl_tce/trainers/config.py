@@ -273,7 +273,11 @@ EPISODIC_ALGORITHMS = ("tce", "bbrl", "sac_mp")
 BACKENDS = ("local", "ray")
 STEP_ALGORITHMS = ("ppo", "trpl", "gsde", "sac", "pink")
 ALGORITHMS = EPISODIC_ALGORITHMS + STEP_ALGORITHMS
+# one trajectory per episode scored as a whole (no segments): the black-box rules and inputs
+BLACK_BOX_ALGORITHMS = ("bbrl", "sac_mp")
 CONTEXTS = ("full", "task")
+ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
+LOGGERS = ("csv", "tensorboard", "wandb", "none")
 
 
 def invalid_trajectory_rule(cfg: RunConfig) -> str:
@@ -282,7 +286,7 @@ def invalid_trajectory_rule(cfg: RunConfig) -> str:
     without segments (BBRL, SAC over MP parameters), TCE's ``step_penalty`` otherwise."""
     if cfg.env.invalid_trajectory is not None:
         return cfg.env.invalid_trajectory
-    return "episode_penalty" if cfg.algorithm in ("bbrl", "sac_mp") else "step_penalty"
+    return "episode_penalty" if cfg.algorithm in BLACK_BOX_ALGORITHMS else "step_penalty"
 
 
 def context_rule(cfg: RunConfig) -> str:
@@ -290,7 +294,7 @@ def context_rule(cfg: RunConfig) -> str:
     observation for TCE, the task's context entries for BBRL and SAC over MP parameters."""
     if cfg.env.context is not None:
         return cfg.env.context
-    return "task" if cfg.algorithm in ("bbrl", "sac_mp") else "full"
+    return "task" if cfg.algorithm in BLACK_BOX_ALGORITHMS else "full"
 
 
 def step_time_rule(cfg: RunConfig) -> bool:
@@ -303,8 +307,6 @@ def episodic_env_kwargs(cfg: RunConfig) -> dict[str, Any]:
     return {"invalid_trajectory": invalid_trajectory_rule(cfg),
             "learned_timing": cfg.mp.learn_tau or cfg.mp.learn_delay,
             "full_context": context_rule(cfg) == "full", **dict(cfg.env.task_kwargs)}
-ENTROPY_SCHEDULES = ("none", "constant", "linear", "exponential")
-LOGGERS = ("csv", "tensorboard", "wandb", "none")
 
 
 class ConfigError(ValueError):
