@@ -244,6 +244,18 @@ def test_step_batch_statistics_count_finished_episodes(tmp_path):
     assert steps == 2 and math.isnan(rate) and math.isnan(mean)
 
 
+def test_step_batch_failures_count_episodes_that_ended_on_them(tmp_path):
+    interaction = StepInteraction(config("ppo", tmp_path))
+    # two workers' rows, time last: 3 episodes end, 2 of them unstable and 1 on an invalid action
+    done = torch.tensor([[0, 1, 0, 1], [1, 0, 0, 1]], dtype=torch.bool)[..., None]
+    unstable = torch.tensor([[0, 1, 0, 0], [1, 0, 0, 0]], dtype=torch.bool)[..., None]
+    invalid = torch.tensor([[0, 0, 1, 1], [0, 0, 0, 0]], dtype=torch.bool)  # [2, 4] reads too
+    batch = TensorDict({"next": {"done": done, "unstable": unstable, "invalid_action": invalid}}, [2, 4])
+    # a flag on a step that did not end an episode (invalid[0, 2]) is no ended episode
+    assert interaction.batch_failures(batch) == {"unstable": 2, "invalid_action": 1}
+    assert interaction.batch_failures(batch[:, 2:3]) == {"unstable": 0, "invalid_action": 0}
+
+
 @pytest.mark.parametrize("name", ["ppo", "sac"])
 def test_step_trainers_resume_from_their_checkpoint(tmp_path, name):
     steps = {"ppo": 1000, "sac": 500}[name]

@@ -270,6 +270,38 @@ def test_hit_rewards_are_collected_on_the_hit_step(original) -> None:
     assert info["metrics"]["hit_ball"] == 1.0
 
 
+@pytest.mark.parametrize("corruption", ["nan_velocity", "huge_velocity"])
+def test_unstable_simulation_ends_the_episode_flagged(corruption: str) -> None:
+    """A blow-up that MuJoCo answers with a warning and a silent reset of the state (forced
+    here at the arm's base joint, where a training run saw one) ends the episode with the
+    penalty and ``unstable``, in the step info and in the episodic layer's summary."""
+    env = TableTennisEnv()
+    env.reset(seed=0)
+    env.data.qvel[0] = np.nan if corruption == "nan_velocity" else 1e12
+    obs, reward, terminated, truncated, info = env.step(np.zeros(7))
+    w = mujoco.mjtWarning
+    assert sum(env.data.warning[k].number for k in (w.mjWARN_BADQACC, w.mjWARN_BADQVEL)) >= 1
+    assert (reward, terminated, truncated) == (-25.0, True, False)
+    assert info["unstable"] and not info["invalid_action"] and not info["is_success"]
+    assert np.isfinite(obs).all()
+    env.reset(seed=0)  # the env recovers
+    _, reward, terminated, _, info = env.step(np.zeros(7))
+    assert (reward, terminated, info["unstable"]) == (0.0, False, False)
+
+    class BlowsUpAtStep40(TableTennisEnv):
+        def step(self, action):
+            if self._steps == 40:
+                self.data.qvel[0] = 1e12
+            return super().step(action)
+
+    episodic = TrajectoryTrackingEnv(BlowsUpAtStep40())
+    episodic.reset(seed=0)
+    pos = np.tile([0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 1.5], (350, 1))
+    _, ret, terminated, _, out = episodic.step({"pos": pos, "vel": np.zeros_like(pos)})
+    assert out["unstable"] and terminated and out["episode_length"] == 41
+    assert out["step_reward"][40] == -25.0 and ret <= -25.0
+
+
 def test_gymnasium_and_torchrl_contracts() -> None:
     assert set(TABLE_TENNIS_ENV_IDS) == {"torchrl_tce/TableTennis4D-v0", "torchrl_tce/TableTennisRndInit-v0"}
     for env_id, random_init in zip(TABLE_TENNIS_ENV_IDS, (False, True)):

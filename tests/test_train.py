@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -72,6 +73,36 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     again = TCETrainer(config(tmp_path, *resumed_cfg))
     assert again.train() == history
     assert json.loads((tmp_path / "final_eval.json").read_text()) == final
+
+
+def test_unstable_training_episodes_are_counted(tmp_path, monkeypatch):
+    """Episodes whose simulation blows up (here: the point mass's state turns NaN at step 5
+    when its goal's x is positive) are counted per iteration in ``history.csv`` and over the
+    run in ``final_eval.json``, as the training env saw them."""
+    from torchrl_tce.envs.toy import PointMassTask
+
+    blown_up: dict[int, int] = {}
+    plain_step = PointMassTask.step
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = plain_step(self, action)
+        if self._steps == 5 and self._goal[0] > 0:
+            blown_up[id(self)] = blown_up.get(id(self), 0) + 1
+            obs = obs * np.nan
+        return obs, reward, terminated, truncated, info
+
+    monkeypatch.setattr(PointMassTask, "step", step)
+    cfg = config(tmp_path, "train.episodes_per_iter=16", "train.total_env_steps=2400",
+                 "policy.epochs=1", "critic.epochs=1", "eval.every_iters=0", "eval.final_episodes=2")
+    history = TCETrainer(cfg).train()
+    counts = [row["train_unstable"] for row in history]
+    assert all(0 < n < 16 for n in counts)  # about half the goals have x > 0
+    assert all(row["train_invalid_action"] == 0 for row in history)
+    assert [r["train_unstable"] for r in read_history(tmp_path)] == counts
+    final = json.loads((tmp_path / "final_eval.json").read_text())
+    assert final["train_unstable_episodes"] == sum(counts) and final["train_invalid_action_episodes"] == 0
+    # the training env is the one env that ran all 48 training episodes' blow-ups
+    assert sum(counts) in blown_up.values()
 
 
 def test_time_limit_stops_evaluates_and_resumes(tmp_path, capsys):

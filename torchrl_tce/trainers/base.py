@@ -23,14 +23,15 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic, write_text_atomic
 from torchrl_tce.trainers.config import RunConfig, to_dict
-from torchrl_tce.trainers.interaction import make_interaction
+from torchrl_tce.trainers.interaction import FAILURE_FLAGS, make_interaction
 from torchrl_tce.trainers.plotting import plot_learning_curve
 
 #: the envs' dtype: collection and evaluation run a policy copy in it (train.dtype: the learner's)
 COLLECT_DTYPE = torch.float32
 #: columns every algorithm writes to ``history.csv`` (then its own :attr:`Trainer.stat_fields`)
 COMMON_FIELDS = ["iteration", "env_steps", "train_success", "train_return", "eval_success",
-                 "eval_return", "collect_s", "update_s"]
+                 "eval_return", "collect_s", "update_s",
+                 *(f"train_{flag}" for flag in FAILURE_FLAGS)]
 
 
 def linear_lr_factor(iteration: int, final: float, horizon: int) -> float:
@@ -319,6 +320,7 @@ class Trainer:
                     "eval_return": None,
                     "collect_s": collect_s,
                     "update_s": update_s,
+                    **{f"train_{flag}": n for flag, n in self.interaction.batch_failures(batch).items()},
                     **{f"train_{name}": value for name, value in train_metrics.items()},
                     **stats,
                 }
@@ -376,16 +378,26 @@ class Trainer:
         path = self.out_dir / "final_eval.json"
         return path.exists() and json.loads(path.read_text()).get("env_steps") == self.env_steps
 
+    def failed_episodes(self, flag: str) -> int:
+        """Training episodes that ended on ``flag`` (one of
+        :data:`~torchrl_tce.trainers.interaction.FAILURE_FLAGS`) over the run's history (rows
+        written before the count existed count as 0)."""
+        return sum(int(row.get(f"train_{flag}") or 0) for row in self.history)
+
     def final_evaluation(self) -> dict[str, Any]:
         """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
         drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
         ``final_eval.json`` with the run's training time (``train_seconds``: collection, updates
-        and evaluations, summed over resumed pieces)."""
+        and evaluations, summed over resumed pieces) and its count of training episodes that
+        ended unstable or on an invalid action (``train_unstable_episodes``,
+        ``train_invalid_action_episodes``)."""
         cfg = self.cfg.eval
         measured = self.evaluate_episodes(episodes=cfg.final_episodes, seed=cfg.final_seed)
         result = {"env": self.cfg.env.name, "algorithm": self.cfg.algorithm, "seed": self.cfg.seed,
                   "env_steps": self.env_steps, "iteration": self.iteration,
                   "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed,
-                  "train_seconds": round(self.train_seconds, 1), **measured}
+                  "train_seconds": round(self.train_seconds, 1),
+                  **{f"train_{flag}_episodes": self.failed_episodes(flag) for flag in FAILURE_FLAGS},
+                  **measured}
         write_text_atomic(json.dumps(result, indent=2) + "\n", self.out_dir / "final_eval.json")
         return result

@@ -13,10 +13,12 @@ from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, TransformedEn
 from torchrl_tce.envs import drop_reset_copies, make_env, make_step_env, make_task
 from torchrl_tce.trainers.config import STEP_ALGORITHMS, RunConfig, episodic_env_kwargs
 
-__all__ = ["EpisodicInteraction", "StepInteraction", "make_interaction", "make_step_training_env"]
+__all__ = ["FAILURE_FLAGS", "EpisodicInteraction", "StepInteraction", "make_interaction", "make_step_training_env"]
 
 #: the running episode return RewardSum writes at every step of a step-based env
 EPISODE_RETURN_KEY = "episode_reward"
+#: the episode-ending failure flags a batch's episodes are counted by (history ``train_<flag>``)
+FAILURE_FLAGS = ("unstable", "invalid_action")
 
 
 class EpisodicInteraction:
@@ -56,6 +58,10 @@ class EpisodicInteraction:
     def batch_metrics(self, batch: TensorDictBase) -> dict[str, float]:
         """Mean of each task metric over the batch's episodes (NaN-aware)."""
         return {name: _nanmean(batch["next", name]) for name in self.metric_names}
+
+    def batch_failures(self, batch: TensorDictBase) -> dict[str, int]:
+        """Number of the batch's episodes that ended on each of :data:`FAILURE_FLAGS`."""
+        return {flag: int(batch["next", flag].sum()) for flag in FAILURE_FLAGS}
 
     def episode(self, env: EnvBase, policy) -> tuple[float, float, dict[str, float]]:
         """``(success, return, task metrics)`` of one episode of ``policy`` on ``env``."""
@@ -131,6 +137,11 @@ class StepInteraction:
         done = batch["next", "done"].squeeze(-1)
         return {name: _nanmean(batch["next", name].reshape(done.shape)[done])
                 for name in self.metric_names}
+
+    def batch_failures(self, batch: TensorDictBase) -> dict[str, int]:
+        """Number of the episodes that ended in the batch on each of :data:`FAILURE_FLAGS`."""
+        done = batch["next", "done"].squeeze(-1)
+        return {flag: int(batch["next", flag].reshape(done.shape)[done].sum()) for flag in FAILURE_FLAGS}
 
     def episode(self, env: EnvBase, policy) -> tuple[float, float, dict[str, float]]:
         td = env.rollout(self.horizon, policy)

@@ -27,7 +27,9 @@ landing and ends it (on the table at ``x < 0``: returned). The episode also ends
 ``max_episode_steps`` < 350 truncates earlier, without a reward (the paper's runs: 300 steps).
 ``is_success``: returned and landing within 0.2 m of the goal. Info of every step: ``hit_ball``,
 ``ball_returned_success``, ``land_dist_error`` (10 before a landing), ``is_success``,
-``num_steps``, ``unstable``, ``invalid_action``.
+``num_steps``, ``unstable``, ``invalid_action``. A step whose simulation goes unstable (MuJoCo's
+bad-acceleration/position/velocity warning, after which MuJoCo resets the state itself, or a
+non-finite state) or whose action is not finite ends the episode with reward -25 and flags it.
 
 Example:
     >>> import numpy as np
