@@ -101,7 +101,7 @@ def test_unstable_training_episodes_are_counted(tmp_path, monkeypatch):
     assert [r["train_unstable"] for r in read_history(tmp_path)] == counts
     final = json.loads((tmp_path / "final_eval.json").read_text())
     assert final["train_unstable_episodes"] == sum(counts) and final["train_invalid_action_episodes"] == 0
-    # the training env is the one env that ran all 48 training episodes' blow-ups
+    # the counted blow-ups are those of one env: the training env (48 episodes), not the eval env's
     assert sum(counts) in blown_up.values()
 
 

@@ -70,6 +70,12 @@ class EpisodicInteraction:
         return float(td["next", "success"].float().mean()), float(td["next", "reward"].sum()), metrics
 
 
+def _at_episode_ends(batch: TensorDictBase, key: str):
+    """``("next", key)`` at the steps of a step-based batch that ended an episode (flat)."""
+    done = batch["next", "done"].squeeze(-1)
+    return batch["next", key].reshape(done.shape)[done]
+
+
 def _nanmean(values) -> float:
     finite = values[~values.isnan()]
     return float(finite.mean()) if finite.numel() else math.nan
@@ -125,23 +131,19 @@ class StepInteraction:
     def batch_stats(self, batch: TensorDictBase) -> tuple[int, float, float]:
         """``(env steps, success rate, mean return)`` of the episodes that ended in the batch
         (NaN for both when none did)."""
-        done = batch["next", "done"].squeeze(-1)
-        if not bool(done.any()):
+        success = _at_episode_ends(batch, "is_success")
+        if not success.numel():
             return batch.numel(), math.nan, math.nan
-        success = batch["next", "is_success"].reshape(done.shape)[done].float().mean()
-        returns = batch["next", EPISODE_RETURN_KEY].reshape(done.shape)[done].mean()
-        return batch.numel(), float(success), float(returns)
+        returns = _at_episode_ends(batch, EPISODE_RETURN_KEY)
+        return batch.numel(), float(success.float().mean()), float(returns.mean())
 
     def batch_metrics(self, batch: TensorDictBase) -> dict[str, float]:
         """Mean of each task metric at the last steps of the episodes that ended in the batch."""
-        done = batch["next", "done"].squeeze(-1)
-        return {name: _nanmean(batch["next", name].reshape(done.shape)[done])
-                for name in self.metric_names}
+        return {name: _nanmean(_at_episode_ends(batch, name)) for name in self.metric_names}
 
     def batch_failures(self, batch: TensorDictBase) -> dict[str, int]:
         """Number of the episodes that ended in the batch on each of :data:`FAILURE_FLAGS`."""
-        done = batch["next", "done"].squeeze(-1)
-        return {flag: int(batch["next", flag].reshape(done.shape)[done].sum()) for flag in FAILURE_FLAGS}
+        return {flag: int(_at_episode_ends(batch, flag).sum()) for flag in FAILURE_FLAGS}
 
     def episode(self, env: EnvBase, policy) -> tuple[float, float, dict[str, float]]:
         td = env.rollout(self.horizon, policy)
