@@ -21,6 +21,7 @@ from torchrl_tce.trainers import (
     make_step_training_env,
     make_trainer,
 )
+from torchrl_tce.trainers.config import obs_normalization_rule
 from torchrl_tce.trainers.interaction import StepInteraction
 
 PPO = "configs/ppo_point_mass.yaml"
@@ -62,6 +63,7 @@ def test_clip_ppo_loss_against_hand_computation(tmp_path):
     expected = -torch.minimum(ratio * adv, ratio.clamp(0.8, 1.2) * adv).mean()
     assert ((ratio - 1).abs() > 0.2).any()
     torch.testing.assert_close(out["loss_objective"].detach(), expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out["mean_ratio"], ratio.mean(), rtol=1e-5, atol=1e-6)  # history's ratio_mean
     with torch.no_grad():
         value = parts.critic(td.clone())["state_value"]
     torch.testing.assert_close(out["loss_critic"].detach(),
@@ -175,6 +177,19 @@ def test_step_config_errors_name_the_field(tmp_path, override, field):
         config("ppo", tmp_path, override)
 
 
+def test_observation_normalization_is_on_policy_only(tmp_path):
+    """Null: on for PPO, off for SAC; true for SAC or PINK is an error."""
+    from torchrl_tce.trainers import ConfigError
+
+    assert make_on_policy_step(config("ppo", tmp_path)).obs_norm is not None
+    assert make_on_policy_step(config("ppo", tmp_path, "step.normalize_obs=false")).obs_norm is None
+    sac = config("sac", tmp_path)
+    assert sac.step.normalize_obs is None and not obs_normalization_rule(sac)
+    for name in ("sac", "pink"):
+        with pytest.raises(ConfigError, match=r"step\.normalize_obs"):
+            config(name, tmp_path, "step.normalize_obs=true")
+
+
 # ---------------------------------------------------------------- gSDE
 
 
@@ -272,6 +287,8 @@ def test_step_trainers_resume_from_their_checkpoint(tmp_path, name):
     history = resumed.train()
     assert [row["iteration"] for row in history] == [1, 2, 3]
     assert history[-1]["env_steps"] == 3 * steps
+    if name == "ppo":  # the ratio of the last minibatch, new / collecting policy, stays near 1
+        assert all(abs(row["ratio_mean"] - 1) < 0.5 for row in history[2:])
 
 
 # ---------------------------------------------------------------- learning

@@ -13,7 +13,14 @@ from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from torchrl_tce.envs import EpisodicEnv, PointMassTask, TrajectoryTrackingEnv, list_tasks, make_env
+from torchrl_tce.envs import (
+    EpisodicEnv,
+    PointMassTask,
+    TrajectoryTrackingEnv,
+    list_tasks,
+    make_env,
+    make_task,
+)
 
 
 class RandomRamp(torch.nn.Module):
@@ -221,6 +228,25 @@ def test_step_mode_truncates_at_the_horizon():
     assert done[49] and not done[:49].any()  # 50-step episodes
     assert td["next", "truncated"].squeeze(-1)[49]
     np.testing.assert_array_equal(td["observation"][50, :4].numpy(), np.zeros(4))  # reset
+
+
+@pytest.mark.parametrize("task", ["toy/point_mass", "metaworld/reach-v3"])
+def test_step_and_episodic_envs_seeded_alike_see_the_same_contexts(task):
+    """set_seed(s) seeds the next reset in both modes: the first episodes after it are the
+    task's episodes for seed s (GymWrapper alone would reset at once and skip the first)."""
+    reference = make_task(task)
+    expected = [reference.reset(seed=777)[0], reference.reset()[0], reference.reset()[0]]
+    step, episodic = make_env(task, mode="step"), make_env(task)
+    mask = episodic.tracking_env.context_mask
+    for _ in range(2):  # seeding again starts the same sequence again
+        step.set_seed(777)
+        episodic.set_seed(777)
+        for k, obs in enumerate(expected):
+            np.testing.assert_allclose(step.reset()["observation"].numpy(), obs, rtol=1e-6, atol=1e-6,
+                                       err_msg=f"step env, episode {k}")
+            np.testing.assert_allclose(episodic.reset()["observation"].numpy(), obs[mask], rtol=1e-6, atol=1e-6,
+                                       err_msg=f"episodic env, episode {k}")
+    assert not np.allclose(expected[0][mask], expected[1][mask])
 
 
 @pytest.mark.parametrize("workers", [0, 2])

@@ -175,6 +175,27 @@ class StepInfoWrapper(gym.Wrapper):
         )
 
 
+class StepTaskEnv(GymWrapper):
+    """:class:`~torchrl.envs.GymWrapper` whose ``set_seed(s)`` seeds the next reset, as
+    :class:`~torchrl_tce.envs.torchrl_env.EpisodicEnv` does.
+
+    GymWrapper (gymnasium >= 1.1) seeds by resetting at once, and the next reset then draws the
+    task's second context for ``s``: a step-based evaluation seeded like an episodic one would see
+    every context shifted by one episode.
+    """
+
+    _pending_seed: int | None = None
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._pending_seed = None if seed is None else int(seed)
+
+    def _reset(self, tensordict=None, **kwargs):
+        seed, self._pending_seed = self._pending_seed, None
+        if seed is not None:
+            kwargs["seed"] = seed
+        return super()._reset(tensordict, **kwargs)
+
+
 def make_step_env(
     name: str, device: str | torch.device = "cpu", seed: int | None = None,
     task: gym.Env | None = None, **task_kwargs: Any
@@ -190,7 +211,7 @@ def make_step_env(
         task = make_task(name, **task_kwargs)
     elif task_kwargs:
         raise ValueError("give either task or task_kwargs, not both")
-    env = GymWrapper(StepInfoWrapper(task), device=device)
+    env = StepTaskEnv(StepInfoWrapper(task), device=device)
     info_spec = Composite({key: Categorical(2, (), dtype=torch.bool) for key in STEP_INFO_FLAGS})
     info_spec["executed_pos"] = Unbounded((int(task.num_dof),), dtype=torch.float32)
     metric_names = list(getattr(task, "episode_metrics", ()))

@@ -22,7 +22,13 @@ from torchrl_tce.modules.normalization import RunningNorm
 from torchrl_tce.objectives.trpl import TRPLLoss
 from torchrl_tce.projections import make_projection
 from torchrl_tce.trainers.builder import make_critic_mlp
-from torchrl_tce.trainers.config import ACTIVATIONS, DTYPES, RunConfig
+from torchrl_tce.trainers.config import (
+    ACTIVATIONS,
+    DTYPES,
+    ON_POLICY_STEP_ALGORITHMS,
+    RunConfig,
+    obs_normalization_rule,
+)
 from torchrl_tce.trainers.interaction import make_step_training_env
 
 __all__ = ["OnPolicyStepComponents", "make_on_policy_step", "step_sizes"]
@@ -126,13 +132,13 @@ def make_on_policy_step(cfg: RunConfig, env: EnvBase | None = None,
         >>> type(parts.loss).__name__
         'ClipPPOLoss'
     """
-    if cfg.algorithm not in ("ppo", "trpl", "gsde"):
+    if cfg.algorithm not in ON_POLICY_STEP_ALGORITHMS:
         raise ValueError(f"make_on_policy_step builds ppo, trpl or gsde, not {cfg.algorithm!r}")
     st = cfg.step
     if env is None:  # read for its sizes only, which the gSDE noise primer does not change
         env = make_step_training_env(cfg.env.name, **dict(cfg.env.task_kwargs))
     obs_dim, action_dim = step_sizes(env)
-    obs_norm = RunningNorm(obs_dim) if st.normalize_obs else None
+    obs_norm = RunningNorm(obs_dim) if obs_normalization_rule(cfg) else None
     prefix = [TensorDictModule(obs_norm, in_keys=[OBS_KEY], out_keys=[NORM_OBS_KEY])] if obs_norm else []
     obs_key = NORM_OBS_KEY if obs_norm else OBS_KEY
     build = _gsde_actor if cfg.algorithm == "gsde" else _gaussian_actor

@@ -208,8 +208,10 @@ class StepConfig:
     entropy_coef: float = 0.0
     normalize_advantage: bool = True
     # the policy's and critic's observations are normalised by running statistics, updated by
-    # the learner from every collected batch (and sent to the collectors with the weights)
-    normalize_obs: bool = True
+    # the learner from every collected batch (and sent to the collectors with the weights);
+    # null: on for ppo / trpl / gsde. SAC and PINK learn on raw observations (a replayed
+    # transition would need the statistics of its own time), so true is an error for them
+    normalize_obs: bool | None = None
     # pink: the exponent of the 1/f^beta noise (1: pink, 0: white)
     noise_beta: float = 1.0
 
@@ -271,7 +273,8 @@ DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "float64": torch.flo
 INITS = ("default", "orthogonal")
 EPISODIC_ALGORITHMS = ("tce", "bbrl", "sac_mp")
 BACKENDS = ("local", "ray")
-STEP_ALGORITHMS = ("ppo", "trpl", "gsde", "sac", "pink")
+ON_POLICY_STEP_ALGORITHMS = ("ppo", "trpl", "gsde")
+STEP_ALGORITHMS = (*ON_POLICY_STEP_ALGORITHMS, "sac", "pink")
 ALGORITHMS = EPISODIC_ALGORITHMS + STEP_ALGORITHMS
 # one trajectory per episode scored as a whole (no segments): the black-box rules and inputs
 BLACK_BOX_ALGORITHMS = ("bbrl", "sac_mp")
@@ -300,6 +303,13 @@ def context_rule(cfg: RunConfig) -> str:
 def step_time_rule(cfg: RunConfig) -> bool:
     """``critic.step_time``, or true for TCE's step critic when it is null."""
     return cfg.algorithm == "tce" if cfg.critic.step_time is None else bool(cfg.critic.step_time)
+
+
+def obs_normalization_rule(cfg: RunConfig) -> bool:
+    """``step.normalize_obs``, or true for the on-policy step algorithms when it is null."""
+    if cfg.step.normalize_obs is None:
+        return cfg.algorithm in ON_POLICY_STEP_ALGORITHMS
+    return bool(cfg.step.normalize_obs)
 
 
 def episodic_env_kwargs(cfg: RunConfig) -> dict[str, Any]:
@@ -438,6 +448,8 @@ def _validate_step(cfg: RunConfig) -> None:
     _require(st.minibatch_size >= 1, "step.minibatch_size", "must be >= 1")
     _require(st.critic_coef >= 0, "step.critic_coef", "must be >= 0")
     _require(st.entropy_coef >= 0, "step.entropy_coef", "must be >= 0")
+    _require(not (st.normalize_obs and cfg.algorithm in ("sac", "pink")), "step.normalize_obs",
+             "applies to ppo, trpl and gsde: SAC and PINK learn on raw observations (null or false)")
     _require(0 <= st.noise_beta <= 2, "step.noise_beta", "must be in [0, 2]")
     _require(cfg.algorithm != "trpl" or cfg.projection.name != "none", "projection.name",
              "algorithm=trpl needs a projection (kl, w2 or frobenius)")

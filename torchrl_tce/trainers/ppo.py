@@ -124,7 +124,10 @@ class OnPolicyStepTrainer(Trainer):
             self.obs_norm.update(flat["observation"])
         if out is None:
             return {}
-        return {key: float(out[key].detach()) for key in LOSS_STATS if key in out.keys()}
+        stats = {key: float(out[key].detach()) for key in LOSS_STATS if key in out.keys()}
+        if "mean_ratio" in out.keys():  # ClipPPOLoss's name for the column TRPL and TCE write
+            stats["ratio_mean"] = float(out["mean_ratio"].detach())
+        return stats
 
     def update_from_batch(self, batch: TensorDictBase, collector) -> dict[str, float]:
         with torch_threads(self._learner_threads):
