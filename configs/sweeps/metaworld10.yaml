@@ -18,3 +18,4 @@ tasks:
   - metaworld/soccer-v3
 seeds: [0]
 cores_per_run: 2
+analyze: true  # the smoothness table needs every run's analysis.json
