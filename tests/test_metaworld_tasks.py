@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import types
+
 import mujoco
 import numpy as np
 import pytest
@@ -115,6 +117,39 @@ def test_reach_success_is_reported():
         assert out["success"] is expected
         hand_to_goal = np.linalg.norm(out["step_obs"][-1, :3] - context[-3:])
         assert bool(hand_to_goal < 0.05) is expected
+
+
+@pytest.mark.filterwarnings("ignore:Constant")
+def test_fast_touching_object_agrees_with_metaworld_during_a_grasp():
+    """The adapter's array version of ``touching_object`` against Meta-World's own loop at every
+    step of a scripted pick-and-place (which grasps the puck), then one episode of the step
+    task compared observation by observation with the unpatched env."""
+    from metaworld.policies.sawyer_pick_place_v3_policy import SawyerPickPlaceV3Policy
+
+    task = MetaWorldTask("pick-place-v3")
+    raw = task.env.unwrapped
+    original = type(raw).touching_object
+    assert raw.touching_object.__func__ is not original  # the adapter's version is in place
+    policy = SawyerPickPlaceV3Policy()
+    obs, _ = task.reset(seed=1)
+    touching = []
+    for _ in range(200):
+        obs, *_ = task.step(np.clip(policy.get_action(obs), -1, 1))
+        touching.append(raw.touching_object(raw._get_id_main_object()))
+        assert touching[-1] == original(raw, raw._get_id_main_object())
+    assert 0 < sum(touching) < len(touching)  # both answers occur
+    reference = MetaWorldTask("pick-place-v3")
+    unpatched = reference.env.unwrapped
+    unpatched.touching_object = types.MethodType(original, unpatched)
+    rng = np.random.default_rng(0)
+    first, _ = task.reset(seed=2)
+    second, _ = reference.reset(seed=2)
+    for _ in range(100):
+        action = np.clip(policy.get_action(first) + 0.3 * rng.standard_normal(4), -1, 1)
+        first, r1, *_, info1 = task.step(action)
+        second, r2, *_, info2 = reference.step(action)
+        np.testing.assert_array_equal(first, second)
+        assert r1 == r2 and info1["grasp_success"] == info2["grasp_success"]
 
 
 @pytest.mark.slow

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import types
 from typing import Any
 
 import gymnasium as gym
@@ -25,6 +26,20 @@ _UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
+
+
+def _touching_object(env: Any, object_geom_id: int) -> bool:
+    """Meta-World's ``touching_object`` (both finger pads push on the object) with the
+    contacts selected by array masks instead of one Python object per contact: the same forces
+    summed in the same order, so the same answer, in a fraction of the time (Meta-World's loop
+    took about a third of a push-v3 step)."""
+    contact = env.data.contact
+    geom1, geom2 = contact.geom1, contact.geom2
+    on_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
+    force, address = env.data.efc_force, contact.efc_address
+    left, right = (sum(force[address[on_object & ((geom1 == pad) | (geom2 == pad))]].tolist())
+                   for pad in env._finger_pad_geoms)
+    return 0 < left and 0 < right
 
 
 class MetaWorldTask(gym.Wrapper):
@@ -105,6 +120,11 @@ class MetaWorldTask(gym.Wrapper):
         self.context_mask = np.ones(env.observation_space.shape[0], dtype=bool)
         finger = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_JOINT, "r_close")
         self._finger_qpos_adr = int(env.model.jnt_qposadr[finger])
+        pads = [mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, name)
+                for name in ("leftpad_geom", "rightpad_geom")]
+        if min(pads) >= 0:
+            env._finger_pad_geoms = tuple(pads)
+            env.touching_object = types.MethodType(_touching_object, env)
         self._last_obs = np.zeros(env.observation_space.shape[0])
         self._done = True
         self._warning_count = 0
