@@ -31,8 +31,8 @@ _UNSTABLE_WARNINGS = (
 def _touching_object(env: Any, object_geom_id: int) -> bool:
     """Meta-World's ``touching_object`` (both finger pads push on the object) with the
     contacts selected by array masks instead of one Python object per contact: the same forces
-    summed in the same order, so the same answer, in a fraction of the time (Meta-World's loop
-    took about a third of a push-v3 step)."""
+    summed in the same order, so the same answer (Meta-World's loop took about a quarter of a
+    push-v3 step)."""
     contact = env.data.contact
     geom1, geom2 = contact.geom1, contact.geom2
     on_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
