@@ -24,6 +24,7 @@ critic:
   lr: 3.0e-4
 step:
   steps_per_iter: 8000
+  envs_per_worker: 8  # 2 workers x 8 copies: one episode per copy per iteration
   gamma: 0.99
   gae_lambda: 0.95
   clip_epsilon: 0.2

@@ -26,6 +26,7 @@ sac:
   alpha_init: 1.0
 step:
   steps_per_iter: 1000
+  envs_per_worker: 4  # 2 workers x 4 copies x 125 steps per iteration
   gamma: 0.99
 train:
   total_env_steps: 800000

@@ -163,6 +163,8 @@ def test_trpl_needs_a_diagonal_projection(tmp_path):
 
 @pytest.mark.parametrize("override, field", [
     ("env.num_workers=3", "step.steps_per_iter"),
+    ("step.envs_per_worker=3", "step.steps_per_iter"),
+    ("step.envs_per_worker=0", "step.envs_per_worker"),
     ("step.gae_lambda=1.5", "step.gae_lambda"),
     ("step.minibatch_size=0", "step.minibatch_size"),
     ("step.clip_epsilon=1.0", "step.clip_epsilon"),

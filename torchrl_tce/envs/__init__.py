@@ -12,6 +12,7 @@ Example:
 """
 
 from torchrl_tce.envs import box_pushing, hopper_jump, table_tennis  # noqa: F401,E402  (register the gymnasium ids)
+from torchrl_tce.envs.batched_step import BatchedStepEnv
 from torchrl_tce.envs.episodic import STEP_INFO_KEYS, TrajectoryTrackingEnv
 from torchrl_tce.envs.make import (
     STEP_INFO_FLAGS,
@@ -32,6 +33,7 @@ __all__ = [
     "PER_STEP_KEYS",
     "STEP_INFO_FLAGS",
     "STEP_INFO_KEYS",
+    "BatchedStepEnv",
     "EpisodicEnv",
     "MetaWorldTask",
     "PointMassTask",

@@ -119,11 +119,11 @@ class Trainer:
         if cfg.env.backend == "ray":
             return self._make_ray_collector(kwargs, seed)
         if cfg.env.num_workers == 0:
-            collector = Collector(self._env_fn(seed), **kwargs)
+            collector = Collector(self.interaction.collector_env_fn(seed), **kwargs)
         else:
             # workers keep their own copy of the weights until update_policy_weights_()
             schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
-            env_fns = [self._env_fn(seed + 100 * worker) for worker in range(cfg.env.num_workers)]
+            env_fns = [self.interaction.collector_env_fn(seed + 100 * worker) for worker in range(cfg.env.num_workers)]
             collector = MultiSyncCollector(env_fns, weight_sync_schemes=schemes, **kwargs)
         collector.set_seed(seed)  # also seeds torch in every worker (the policy's samples)
         return collector
@@ -143,9 +143,9 @@ class Trainer:
             ray.init(address=rc.address, include_dashboard=False, log_to_driver=False)
         workers = rc.workers_per_collector
         remote_kwargs = {"auto_register_policy_transforms": False}
-        envs = [self._env_fn(seed + 100 * index) for index in range(rc.num_collectors)]
+        envs = [self.interaction.collector_env_fn(seed + 100 * index) for index in range(rc.num_collectors)]
         if workers > 1:
-            envs = [[self._env_fn(seed + 100 * index + worker) for worker in range(workers)]
+            envs = [[self.interaction.collector_env_fn(seed + 100 * index + worker) for worker in range(workers)]
                     for index in range(rc.num_collectors)]
         frames = kwargs.pop("frames_per_batch")
         kwargs.pop("total_frames")

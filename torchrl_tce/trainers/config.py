@@ -197,8 +197,12 @@ class StepConfig:
     ``minibatches`` are the episodic loops'; these use ``epochs`` and ``minibatch_size`` here),
     SAC and PINK also ``sac.*`` (buffer and batch in transitions), TRPL ``projection.*``."""
 
-    # env steps per collected batch, over all workers (a multiple of env.num_workers)
+    # env steps per collected batch, over all workers (a multiple of env.num_workers x
+    # envs_per_worker)
     steps_per_iter: int = 4000
+    # copies of the task each collector worker steps as one batched env (one policy call per
+    # step for all copies: on Meta-World about 2x the env steps/s at 8); evaluation runs one
+    envs_per_worker: int = 1
     gamma: float = 0.99
     gae_lambda: float = 0.95  # on-policy: GAE
     clip_epsilon: float = 0.2  # ppo and gsde's ratio clipping (trpl projects instead)
@@ -383,8 +387,11 @@ def validate(cfg: RunConfig) -> RunConfig:
         remote_envs = ray.num_collectors * ray.workers_per_collector
         per_batch = cfg.step.steps_per_iter if cfg.algorithm in STEP_ALGORITHMS else cfg.train.episodes_per_iter
         batch_field = "step.steps_per_iter" if cfg.algorithm in STEP_ALGORITHMS else "train.episodes_per_iter"
-        _require(per_batch % remote_envs == 0, batch_field,
-                 f"must be a multiple of env.ray.num_collectors x env.ray.workers_per_collector = {remote_envs}")
+        product = "env.ray.num_collectors x env.ray.workers_per_collector"
+        if cfg.algorithm in STEP_ALGORITHMS:
+            remote_envs *= cfg.step.envs_per_worker
+            product += " x step.envs_per_worker"
+        _require(per_batch % remote_envs == 0, batch_field, f"must be a multiple of {product} = {remote_envs}")
     _require(cfg.train.total_env_steps > 0, "train.total_env_steps", "must be > 0")
     _require(cfg.train.time_limit_h is None or cfg.train.time_limit_h > 0, "train.time_limit_h",
              "must be > 0 hours, or null for no limit")
@@ -439,8 +446,10 @@ def validate(cfg: RunConfig) -> RunConfig:
 def _validate_step(cfg: RunConfig) -> None:
     st = cfg.step
     _require(st.steps_per_iter >= 1, "step.steps_per_iter", "must be >= 1")
-    _require(cfg.algorithm not in STEP_ALGORITHMS or st.steps_per_iter % max(cfg.env.num_workers, 1) == 0,
-             "step.steps_per_iter", f"must be a multiple of env.num_workers={cfg.env.num_workers}")
+    _require(st.envs_per_worker >= 1, "step.envs_per_worker", "must be >= 1")
+    envs = max(cfg.env.num_workers, 1) * st.envs_per_worker
+    _require(cfg.algorithm not in STEP_ALGORITHMS or st.steps_per_iter % envs == 0,
+             "step.steps_per_iter", f"must be a multiple of env.num_workers x step.envs_per_worker = {envs}")
     _require(0 < st.gamma <= 1, "step.gamma", "must be in (0, 1]")
     _require(0 <= st.gae_lambda <= 1, "step.gae_lambda", "must be in [0, 1]")
     _require(0 < st.clip_epsilon < 1, "step.clip_epsilon", "must be in (0, 1)")

@@ -10,7 +10,7 @@ import math
 from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, TransformedEnv, gSDENoise
 
-from torchrl_tce.envs import drop_reset_copies, make_env, make_step_env, make_task
+from torchrl_tce.envs import BatchedStepEnv, drop_reset_copies, make_env, make_step_env, make_task
 from torchrl_tce.trainers.config import STEP_ALGORITHMS, RunConfig, episodic_env_kwargs
 
 __all__ = ["FAILURE_FLAGS", "EpisodicInteraction", "StepInteraction", "make_interaction", "make_step_training_env"]
@@ -38,6 +38,10 @@ class EpisodicInteraction:
     def env_fn(self, seed: int):
         """A picklable env factory whose env draws its first episode from ``seed``."""
         return functools.partial(make_env, self.cfg.env.name, seed=seed, **episodic_env_kwargs(self.cfg))
+
+    def collector_env_fn(self, seed: int):
+        """The env factory of one collector worker (that of :meth:`env_fn`)."""
+        return self.env_fn(seed)
 
     @property
     def frames_per_batch(self) -> int:
@@ -82,14 +86,22 @@ def _nanmean(values) -> float:
 
 
 def make_step_training_env(name: str, seed: int | None = None, gsde_dims: tuple[int, int] | None = None,
-                           task=None, **task_kwargs) -> TransformedEnv:
+                           task=None, num_envs: int = 1, **task_kwargs) -> TransformedEnv:
     """The step-based env of ``name`` as the step-based trainers run it: TorchRL's
     :class:`~torchrl.envs.InitTracker` (``is_init``, which resets per-episode exploration
     noise), :class:`~torchrl.envs.RewardSum` (``episode_reward``) and, with ``gsde_dims =
     (action_dim, feature_dim)``, :class:`~torchrl.envs.gSDENoise` (the gSDE noise matrix,
     redrawn at every reset). ``task``: an already made task of ``name`` (see
-    :func:`~torchrl_tce.envs.make_step_env`)."""
+    :func:`~torchrl_tce.envs.make_step_env`). ``num_envs > 1``: that many copies of the task as
+    one :class:`~torchrl_tce.envs.BatchedStepEnv` of batch size ``[num_envs]``."""
     transforms = [InitTracker(), RewardSum(in_keys=["reward"], out_keys=[EPISODE_RETURN_KEY])]
+    if num_envs > 1:
+        if task is not None:
+            raise ValueError("num_envs > 1 makes its own tasks: give task only with num_envs=1")
+        env = BatchedStepEnv(name, num_envs, seed=seed, **task_kwargs)
+        if gsde_dims is not None:
+            transforms.append(gSDENoise(action_dim=gsde_dims[0], state_dim=gsde_dims[1], shape=env.batch_size))
+        return TransformedEnv(env, Compose(*transforms))
     if gsde_dims is not None:
         transforms.append(gSDENoise(action_dim=gsde_dims[0], state_dim=gsde_dims[1]))
     env = make_step_env(name, seed=seed, task=task, **task_kwargs)
@@ -114,8 +126,16 @@ class StepInteraction:
                           if cfg.algorithm == "gsde" else None)
 
     def env_fn(self, seed: int):
+        """A picklable factory of one env (evaluation) whose first episode draws from ``seed``."""
         return functools.partial(make_step_training_env, self.cfg.env.name, seed=seed,
                                  gsde_dims=self.gsde_dims, **dict(self.cfg.env.task_kwargs))
+
+    def collector_env_fn(self, seed: int):
+        """The env factory of one collector worker: ``step.envs_per_worker`` copies of the task
+        (a :class:`~torchrl_tce.envs.BatchedStepEnv` when more than one, seeded ``seed + i``)."""
+        return functools.partial(make_step_training_env, self.cfg.env.name, seed=seed,
+                                 gsde_dims=self.gsde_dims, num_envs=self.cfg.step.envs_per_worker,
+                                 **dict(self.cfg.env.task_kwargs))
 
     @property
     def frames_per_batch(self) -> int:
