@@ -15,8 +15,8 @@ from torchrl_tce.trainers import load_config, make_trainer
 TINY = {
     "tce": ("configs/tce_box_pushing_dense.yaml", ["train.episodes_per_iter=2", "train.total_env_steps=200",
                                                    "policy.epochs=1", "critic.epochs=1"]),
-    "ppo": ("configs/ppo_box_pushing_random_init_dense.yaml", ["step.steps_per_iter=200",
-                                                               "train.total_env_steps=200"]),
+    "ppo": ("configs/ppo_box_pushing_random_init_dense.yaml", ["step.steps_per_iter=160",
+                                                               "train.total_env_steps=160"]),
 }
 
 
