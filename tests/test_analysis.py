@@ -37,8 +37,9 @@ def test_executed_trajectories_start_at_the_reset_state(runs):
         for t in trajectories:
             assert t.shape[1] == 2 and 2 <= t.shape[0] <= 51  # the reset state and up to 50 steps
             assert float(t[0].abs().max()) == 0.0  # the point mass starts at the origin
-        actions = sampled_actions(trainer, samples=4, seed=5)
-        assert actions.shape[0] == 4 and actions.shape[2] == 2
+        for samples in (1, 4, 13):  # one, and more than a step-based run's batch of copies
+            actions = sampled_actions(trainer, samples=samples, seed=5)
+            assert actions.shape[0] == samples and actions.shape[2] == 2
 
 
 def test_episodic_samples_are_correlated_in_time_and_step_based_ones_are_not(runs, tmp_path):

@@ -81,11 +81,15 @@ def test_partial_reset_leaves_the_other_copies_alone():
 def test_set_seed_gives_each_copy_its_own_seed_and_returns_the_next():
     env = BatchedStepEnv("metaworld/reach-v3", 2)
     assert env.set_seed(5) == 7
-    assert env.set_seed(5, static_seed=True) == 5
     first = env.reset()["observation"]
     for index in range(2):
         assert torch.equal(first[index], make_step_env("metaworld/reach-v3", seed=5 + index).reset()["observation"])
     assert not torch.equal(first[0], first[1])
+    # static: every copy starts from the seed's first episode
+    assert env.set_seed(9, static_seed=True) == 9
+    same = env.reset()["observation"]
+    assert torch.equal(same[0], make_step_env("metaworld/reach-v3", seed=9).reset()["observation"])
+    assert torch.equal(same[0], same[1])
 
 
 def test_specs_are_the_single_envs_expanded():

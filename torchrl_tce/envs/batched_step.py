@@ -20,7 +20,8 @@ class BatchedStepEnv(EnvBase):
     envs cost one each: on Meta-World that per-step overhead is most of a step's time. Episodes
     end per copy; a collector resets only the copies that are done (TorchRL's ``"_reset"``
     mask). ``set_seed(s)`` seeds the next reset of every copy, copy ``i`` with ``s + i``, so
-    copy ``i`` sees the episodes of ``make_step_env(name, seed=s + i)``.
+    copy ``i`` sees the episodes of ``make_step_env(name, seed=s + i)``; ``set_seed(s,
+    static_seed=True)`` starts every copy from the first episode of ``s``.
 
     Example:
         >>> env = BatchedStepEnv("toy/point_mass", num_envs=3, seed=0)
@@ -56,11 +57,13 @@ class BatchedStepEnv(EnvBase):
         return len(self.tasks)
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
-        """Copy ``i`` draws its next episode from ``seed + i``; returns ``seed + num_envs``
-        (``seed`` with ``static_seed``), the seed of a next env."""
-        self._set_seed(seed)
+        """Copy ``i`` draws its next episode from ``seed + i`` and the seed of a next env,
+        ``seed + num_envs``, is returned; with ``static_seed`` every copy draws from ``seed``
+        (as every env of a :class:`~torchrl.envs.SerialEnv` does) and ``seed`` is returned."""
         if seed is None or static_seed:
+            self._pending_seeds = [None if seed is None else int(seed)] * self.num_envs
             return seed
+        self._set_seed(seed)
         return int(seed) + self.num_envs
 
     def _set_seed(self, seed: int | None) -> None:

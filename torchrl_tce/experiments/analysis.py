@@ -42,20 +42,34 @@ def executed_trajectories(trainer, episodes: int, seed: int, stochastic: bool = 
     return out
 
 
+#: copies of a step-based task that :func:`sampled_actions` runs at once
+SAMPLE_COPIES = 10
+
+
 @torch.no_grad()
 def sampled_actions(trainer, samples: int, seed: int) -> torch.Tensor:
-    """``[samples, T, D]`` actions of the exploring policy from one start (the env re-seeded
-    with ``seed`` before every sample): the desired trajectory of an episodic policy, the
-    per-step actions of a step-based one (cut to the shortest episode)."""
-    env, policy = trainer.eval_env, trainer.collect_policy
+    """``[samples, T, D]`` actions of the exploring policy from one start (the env seeded with
+    ``seed`` for every sample): the desired trajectory of an episodic policy, the per-step
+    actions of a step-based one (cut to the shortest episode; :data:`SAMPLE_COPIES` episodes at
+    a time, as copies of one batched env)."""
+    policy = trainer.collect_policy
     draws = []
     with set_exploration_type(ExplorationType.RANDOM):
-        for _ in range(samples):
-            env.set_seed(seed)
-            if _episodic(trainer):
+        if _episodic(trainer):
+            env = trainer.eval_env
+            for _ in range(samples):
+                env.set_seed(seed)
                 draws.append(env.rollout(1, policy)[0]["action", "pos"])
-            else:
-                draws.append(env.rollout(trainer.interaction.horizon, policy)["action"])
+        else:
+            copies = min(samples, SAMPLE_COPIES)
+            env = trainer.interaction.env_fn(None, copies)()
+            for start in range(0, samples, copies):
+                env.set_seed(seed, static_seed=True)
+                # stops when the first copy's episode ends: the draws' common length
+                td = env.rollout(trainer.interaction.horizon, policy)
+                td = td.unsqueeze(0) if copies == 1 else td
+                draws.extend(td["action"][: samples - start].unbind(0))
+            env.close()
     length = min(d.shape[0] for d in draws)
     return torch.stack([d[:length] for d in draws]).double()
 

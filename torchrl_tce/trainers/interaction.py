@@ -125,17 +125,17 @@ class StepInteraction:
         self.gsde_dims = ((int(task.action_space.shape[0]), int(cfg.policy.hidden[-1]))
                           if cfg.algorithm == "gsde" else None)
 
-    def env_fn(self, seed: int):
-        """A picklable factory of one env (evaluation) whose first episode draws from ``seed``."""
+    def env_fn(self, seed: int | None, num_envs: int = 1):
+        """A picklable factory of the training env (one env, e.g. for evaluation; ``num_envs >
+        1``: a :class:`~torchrl_tce.envs.BatchedStepEnv` of that many copies, copy ``i`` seeded
+        ``seed + i``) whose first episode draws from ``seed``."""
         return functools.partial(make_step_training_env, self.cfg.env.name, seed=seed,
-                                 gsde_dims=self.gsde_dims, **dict(self.cfg.env.task_kwargs))
+                                 gsde_dims=self.gsde_dims, num_envs=num_envs,
+                                 **dict(self.cfg.env.task_kwargs))
 
     def collector_env_fn(self, seed: int):
-        """The env factory of one collector worker: ``step.envs_per_worker`` copies of the task
-        (a :class:`~torchrl_tce.envs.BatchedStepEnv` when more than one, seeded ``seed + i``)."""
-        return functools.partial(make_step_training_env, self.cfg.env.name, seed=seed,
-                                 gsde_dims=self.gsde_dims, num_envs=self.cfg.step.envs_per_worker,
-                                 **dict(self.cfg.env.task_kwargs))
+        """The env factory of one collector worker: ``step.envs_per_worker`` copies of the task."""
+        return self.env_fn(seed, self.cfg.step.envs_per_worker)
 
     @property
     def frames_per_batch(self) -> int:
