@@ -17,3 +17,4 @@ tasks:
   - metaworld/push-v3
 seeds: [0, 1, 2]
 cores_per_run: 2
+analyze: true  # smoothness and action correlations of every finished run (analysis.json)
