@@ -110,15 +110,16 @@ def test_dry_run_lists_the_grid(tmp_path, capsys):
 def write_fake_sweep(root: Path, methods: dict[str, torch.Tensor]) -> None:
     """results.csv / histories.csv of a finished grid: ``methods`` maps a config name to its
     final success ``[seeds, tasks]``; the histories rise linearly to it in 3 evaluations."""
-    results = ["config,algorithm,task,seed,status,env_steps,success,return,wall_s,run_dir"]
-    histories = ["config,task,seed,iteration,env_steps,eval_success,eval_return"]
+    results = ["config,algorithm,task,seed,status,env_steps,success,return,train_s,wall_s,run_dir"]
+    histories = ["config,task,seed,iteration,env_steps,eval_success,eval_return,collect_s,update_s"]
     for method, scores in methods.items():
         for s in range(scores.shape[0]):
             for t in range(scores.shape[1]):
                 value = float(scores[s, t])
-                results.append(f"{method},tce,task{t},{s},done,300,{value},{100 * value},1.0,x")
+                results.append(f"{method},tce,task{t},{s},done,300,{value},{100 * value},{60 * (s + t + 1)},1.0,x")
                 for k in (1, 2, 3):
-                    histories.append(f"{method},task{t},{s},{k},{100 * k},{value * k / 3},{100 * value * k / 3}")
+                    histories.append(f"{method},task{t},{s},{k},{100 * k},{value * k / 3},{100 * value * k / 3},"
+                                     f"{10 * (s + t + 1)},{10 * (s + t + 1)}")
     root.mkdir(parents=True, exist_ok=True)
     (root / "results.csv").write_text("\n".join(results) + "\n")
     (root / "histories.csv").write_text("\n".join(histories) + "\n")
@@ -152,6 +153,31 @@ def test_aggregate_reports_the_iqm_with_stratified_intervals(tmp_path, capsys):
     assert float(table["bad"]["ci_high"]) < float(table["good"]["ci_low"])
     for name in ("iqm_curves.png", "performance_profiles.png"):
         assert (tmp_path / "sweep" / name).stat().st_size > 10_000
+
+
+def test_aggregate_tables_and_plots_every_task(tmp_path):
+    from torchrl_tce.aggregate import main as aggregate_main
+    from torchrl_tce.experiments.aggregate import per_task_table, read_rows
+
+    gen = torch.Generator().manual_seed(1)
+    methods = {"a": torch.rand(3, 2, generator=gen), "b": torch.rand(1, 2, generator=gen)}
+    write_fake_sweep(tmp_path / "sweep", methods)
+    rows = read_rows(tmp_path / "sweep" / "results.csv")
+    lines = per_task_table(rows, ["a", "b"]).splitlines()
+    assert lines[0] == "| task | a | b |"
+    for t in range(2):
+        a, b = methods["a"][:, t], float(methods["b"][0, t])
+        expected = (f"| task{t} | {float(a.mean()):.2f} [{float(a.min()):.2f}, {float(a.max()):.2f}] (3 seeds) "
+                    f"| {b:.2f} |")
+        assert lines[2 + t] == expected
+    # training time: 60 (s + t + 1) s, so method a's mean over seeds 0-2 and tasks 0-1 is 2.5 min
+    assert lines[-1] == "| training time per run (min, mean) | 2.5 | 1.5 |"
+    assert per_task_table([r for r in rows if not (r["config"] == "b" and r["task"] == "task1")],
+                          ["a", "b"]).splitlines()[3].endswith("| - |")
+    assert aggregate_main([str(tmp_path / "sweep"), "--resamples", "100"]) == 0
+    assert (tmp_path / "sweep" / "per_task.md").read_text().splitlines() == lines
+    for t in range(2):
+        assert (tmp_path / "sweep" / f"curves_task{t}.png").stat().st_size > 10_000
 
 
 def test_aggregate_names_missing_runs(tmp_path):

@@ -2,7 +2,9 @@
 
 Per method (config): the IQM of the final deterministic success over tasks and seeds with a
 stratified bootstrap 95% interval (``aggregate.md``, ``aggregate.csv``), IQM learning curves
-with interval bands (``iqm_curves.png``) and performance profiles (``performance_profiles.png``).
+with interval bands (``iqm_curves.png``) and performance profiles (``performance_profiles.png``);
+per task, each method's final success and training time (``per_task.md``) and its learning
+curves over env steps and over training time (``curves_<task>.png``).
 """
 
 from __future__ import annotations

@@ -1,12 +1,14 @@
 # The step-based baselines against TCE on Meta-World reach-v3 and push-v3: PPO, TRPL, gSDE, SAC
-# and PINK, seeds 0-2, at TCE's default budget (800k env steps, the budget of
-# configs/tce_metaworld_reach.yaml, whose runs on both tasks are in docs/results/). 30 runs,
-# 15-30 min each at 2 CPU cores per run; the sweep skips finished runs and resumes killed ones,
-# so it can be spread over several sessions (keep each finished run's final_eval.json and
-# history.csv in place).
+# and PINK, and TCE itself (configs/tce_metaworld_reach.yaml), seeds 0-2, at TCE's default
+# budget (800k env steps). 36 runs, 15-60 min each at 2 CPU cores per run; the sweep skips
+# finished runs and resumes killed ones, so it can be spread over several sessions (keep each
+# finished run's final_eval.json and history.csv in place). `python -m torchrl_tce.aggregate
+# runs/sweeps/step_baselines_metaworld` then draws one figure per task (curves_<task>.png) with
+# every method's training time.
 name: step_baselines_metaworld
 out_dir: runs/sweeps
 configs:
+  - configs/tce_metaworld_reach.yaml
   - configs/ppo_metaworld.yaml
   - configs/trpl_metaworld.yaml
   - configs/gsde_metaworld.yaml

@@ -1,7 +1,8 @@
 """Aggregate statistics of a sweep (``results.csv`` and ``histories.csv`` of
 :mod:`torchrl_tce.experiments.sweep`): per method (config), the IQM of the final success over
 tasks and seeds with a stratified bootstrap 95% interval, IQM learning curves with interval
-bands, and performance profiles."""
+bands and performance profiles; per task, every method's final success and training time and
+its learning curves over env steps and over training time."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ from pathlib import Path
 import torch
 
 from torchrl_tce.evaluation.statistics import Interval, performance_profile, stratified_bootstrap
+from torchrl_tce.experiments.sweep import task_slug
 from torchrl_tce.trainers.checkpoint import write_text_atomic
 
-__all__ = ["aggregate_sweep", "curve_scores", "final_scores", "read_rows"]
+__all__ = ["aggregate_sweep", "curve_scores", "final_scores", "per_task_table", "plot_task_curves", "read_rows"]
 
 PROFILE_THRESHOLDS = torch.linspace(0.0, 1.0, 21)
 
@@ -72,9 +74,9 @@ def _fmt(interval: Interval) -> str:
 
 def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, num_resamples: int = 2000,
                     seed: int = 0) -> Path:
-    """Writes ``aggregate.csv``, ``aggregate.md``, ``iqm_curves.png`` and
-    ``performance_profiles.png`` to ``out_dir`` (default: the sweep's folder); returns the
-    Markdown table's path."""
+    """Writes ``aggregate.csv``, ``aggregate.md``, ``iqm_curves.png``,
+    ``performance_profiles.png``, ``per_task.md`` and one ``curves_<task>.png`` per task to
+    ``out_dir`` (default: the sweep's folder); returns the Markdown table's path."""
     from matplotlib.figure import Figure
     from matplotlib.ticker import EngFormatter
 
@@ -123,6 +125,10 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
         out_dir.mkdir(parents=True, exist_ok=True)
         fig.savefig(out_dir / name, dpi=80)
     write_text_atomic("\n".join(csv_rows) + "\n", out_dir / "aggregate.csv")
+    per_task = per_task_table(rows, methods)
+    write_text_atomic(per_task, out_dir / "per_task.md")
+    table += ["", per_task.rstrip()]
+    plot_task_curves(histories, rows, methods, out_dir)
     smoothness = smoothness_table(rows, methods)
     if smoothness:
         write_text_atomic(smoothness, out_dir / "smoothness.md")
@@ -151,3 +157,100 @@ def smoothness_table(rows: list[dict], methods: list[str]) -> str | None:
         lag1 = sum(r["action_correlation"]["mean_lag1_correlation"] for r in results) / len(results)
         lines.append(f"| {method} | {len(results)} | " + " | ".join(f"{m:.4g}" for m in means) + f" | {lag1:.3f} |")
     return "\n".join(lines) + "\n" if lines else None
+
+
+def _train_minutes(row: dict) -> float | None:
+    value = row.get("train_s")
+    return float(value) / 60.0 if value not in (None, "", "None") else None
+
+
+def per_task_table(rows: list[dict], methods: list[str]) -> str:
+    """A Markdown table of every task's final success per method (the mean over its seeds, with
+    the range when there are several) and each method's mean training time per run."""
+    tasks = sorted({r["task"] for r in rows})
+    lines = ["| task | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for task in tasks:
+        cells = []
+        for method in methods:
+            values = [float(r["success"]) for r in rows if r["config"] == method and r["task"] == task
+                      and r.get("success") not in (None, "", "None")]
+            if not values:
+                cells.append("-")
+            elif len(values) == 1:
+                cells.append(f"{values[0]:.2f}")
+            else:
+                cells.append(f"{sum(values) / len(values):.2f} [{min(values):.2f}, {max(values):.2f}] "
+                             f"({len(values)} seeds)")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    times = []
+    for method in methods:
+        minutes = [m for r in rows if r["config"] == method and (m := _train_minutes(r)) is not None]
+        times.append(f"{sum(minutes) / len(minutes):.1f}" if minutes else "-")
+    lines.append("| training time per run (min, mean) | " + " | ".join(times) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _runs_of(histories: list[dict], method: str, task: str) -> dict[str, list[dict]]:
+    runs: dict[str, list[dict]] = {}
+    for row in histories:
+        if row["config"] == method and row["task"] == task:
+            runs.setdefault(row["seed"], []).append(row)
+    return runs
+
+
+def _number(value) -> float | None:
+    return float(value) if value not in (None, "", "None") else None
+
+
+def plot_task_curves(histories: list[dict], rows: list[dict], methods: list[str], out_dir: str | Path,
+                     key: str = "eval_success") -> list[Path]:
+    """One figure per task, ``curves_<task>.png``: each method's ``key`` over env steps (the
+    mean over seeds, a band from the lowest to the highest seed) and over training time (each
+    seed's curve; the time of an iteration is its collection plus its update). The legend gives
+    each method's mean training time per run on the task."""
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import EngFormatter
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for task in sorted({r["task"] for r in histories}):
+        fig = Figure(figsize=(10, 4))
+        ax_steps, ax_time = fig.subplots(1, 2, sharey=True)
+        for index, method in enumerate(methods):
+            runs = _runs_of(histories, method, task)
+            curves = {seed: {float(r["env_steps"]): v for r in entries if (v := _number(r.get(key))) is not None}
+                      for seed, entries in runs.items()}
+            curves = {seed: curve for seed, curve in curves.items() if curve}
+            if not curves:
+                continue
+            minutes = [m for r in rows if r["config"] == method and r["task"] == task
+                       and (m := _train_minutes(r)) is not None]
+            label = method + (f" ({sum(minutes) / len(minutes):.0f} min/run)" if minutes else "")
+            colour = f"C{index}"
+            steps = sorted(set.intersection(*(set(c) for c in curves.values())))
+            values = torch.tensor([[c[x] for x in steps] for c in curves.values()], dtype=torch.float64)
+            ax_steps.plot(steps, values.mean(0), "o-", ms=3, color=colour, label=label)
+            if len(curves) > 1:
+                ax_steps.fill_between(steps, values.min(0).values, values.max(0).values, color=colour, alpha=0.2)
+            for n, entries in enumerate(runs[seed] for seed in sorted(runs, key=int)):
+                spent, times, points = 0.0, [], []
+                for r in sorted(entries, key=lambda r: float(r["env_steps"])):
+                    spent += (_number(r.get("collect_s")) or 0.0) + (_number(r.get("update_s")) or 0.0)
+                    if (v := _number(r.get(key))) is not None:
+                        times.append(spent / 3600.0)
+                        points.append(v)
+                ax_time.plot(times, points, "o-", ms=2, lw=1, color=colour, label=label if n == 0 else None)
+        ax_steps.set(xlabel="env steps", ylabel=f"deterministic {key.removeprefix('eval_')}", title=task)
+        ax_steps.xaxis.set_major_formatter(EngFormatter(sep=""))
+        ax_time.set(xlabel="training time (h, collection + update)", title=f"{task}, every seed")
+        if key == "eval_success":
+            ax_steps.set_ylim(-0.02, 1.02)
+        for ax in (ax_steps, ax_time):
+            ax.grid(alpha=0.3)
+        ax_steps.legend(fontsize="small")
+        fig.tight_layout()
+        path = out_dir / f"curves_{task_slug(task)}.png"
+        fig.savefig(path, dpi=80)
+        paths.append(path)
+    return paths

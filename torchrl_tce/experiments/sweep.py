@@ -130,7 +130,8 @@ def load_sweep(path: str | Path) -> SweepConfig:
     return sweep
 
 
-def _slug(task: str) -> str:
+def task_slug(task: str) -> str:
+    """``task`` as one folder or file name (``metaworld/reach-v3`` -> ``metaworld_reach-v3``)."""
     return task.replace("/", "_")
 
 
@@ -141,7 +142,7 @@ def plan_runs(sweep: SweepConfig) -> list[RunSpec]:
         base = load_config(config, list(sweep.overrides))
         for task in (sweep.tasks or [base.env.name]):
             for seed in sweep.seeds:
-                run_dir = sweep.root / Path(config).stem / _slug(task) / f"seed{seed}"
+                run_dir = sweep.root / Path(config).stem / task_slug(task) / f"seed{seed}"
                 cfg = load_config(config, [*sweep.overrides, f"env.name={task}", f"seed={seed}"])
                 runs.append(RunSpec(config, task, seed, run_dir, cfg.algorithm))
     return runs
