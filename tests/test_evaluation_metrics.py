@@ -117,6 +117,29 @@ def test_stratified_bootstrap_matches_the_exact_bootstrap_distribution():
     assert float(result.high) == pytest.approx(float(high), abs=0.02)
 
 
+def test_task_bootstrap_matches_the_exact_bootstrap_over_tasks_and_runs():
+    scores = torch.tensor([[0.10, 0.55, 0.30], [0.40, 0.95, 0.85]], dtype=torch.float64)
+    runs, tasks = scores.shape
+    exact = []
+    for task_choice in itertools.product(range(tasks), repeat=tasks):  # 27 task draws
+        for run_choice in itertools.product(range(runs), repeat=runs * tasks):  # 64 run draws each
+            rows = torch.tensor(run_choice).reshape(tasks, runs).T
+            exact.append(float(iqm(scores[rows, torch.tensor(task_choice).expand(runs, tasks)])))
+    exact = torch.tensor(exact, dtype=torch.float64)
+    result = stratified_bootstrap(scores, num_resamples=20000, task_bootstrap=True,
+                                  generator=torch.Generator().manual_seed(0))
+    assert float(result.estimate) == pytest.approx(float(iqm(scores)))
+    low, high = exact.quantile(torch.tensor([0.025, 0.975], dtype=torch.float64))
+    assert float(result.low) == pytest.approx(float(low), abs=0.02)
+    assert float(result.high) == pytest.approx(float(high), abs=0.02)
+    # one run per task: the stratified interval has no width, the task bootstrap one has
+    single = scores[:1]
+    flat = stratified_bootstrap(single, generator=torch.Generator().manual_seed(0))
+    assert float(flat.low) == float(flat.high) == pytest.approx(float(iqm(single)))
+    wide = stratified_bootstrap(single, task_bootstrap=True, generator=torch.Generator().manual_seed(0))
+    assert float(wide.low) < float(iqm(single)) < float(wide.high)
+
+
 def test_stratification_keeps_every_task_in_every_resample():
     # every seed agrees within a task: a stratified resample always sees the same scores
     scores = torch.tensor([[0.0, 1.0, 0.5, 0.2]]).repeat(5, 1)

@@ -149,6 +149,7 @@ def test_aggregate_reports_the_iqm_with_stratified_intervals(tmp_path, capsys):
         brute = trim_mean(values.reshape(-1).numpy(), 0.25)
         assert float(table[method]["iqm_success"]) == pytest.approx(float(brute), rel=1e-6)
         assert float(table[method]["ci_low"]) <= float(brute) <= float(table[method]["ci_high"])
+        assert float(table[method]["task_ci_low"]) <= float(brute) <= float(table[method]["task_ci_high"])
         assert method in printed
     assert float(table["bad"]["ci_high"]) < float(table["good"]["ci_low"])
     for name in ("iqm_curves.png", "performance_profiles.png"):
@@ -176,6 +177,11 @@ def test_aggregate_tables_and_plots_every_task(tmp_path):
                           ["a", "b"]).splitlines()[3].endswith("| - |")
     assert aggregate_main([str(tmp_path / "sweep"), "--resamples", "100"]) == 0
     assert (tmp_path / "sweep" / "per_task.md").read_text().splitlines() == lines
+    with open(tmp_path / "sweep" / "aggregate.csv") as handle:
+        single = next(row for row in csv.DictReader(handle) if row["method"] == "b")  # one seed
+    assert float(single["ci_low"]) == float(single["ci_high"])
+    assert float(single["task_ci_low"]) < float(single["task_ci_high"])
+    assert "One run per task" in (tmp_path / "sweep" / "aggregate.md").read_text()
     for t in range(2):
         assert (tmp_path / "sweep" / f"curves_task{t}.png").stat().st_size > 10_000
 

@@ -1,7 +1,8 @@
 """Aggregate a sweep's runs: ``python -m torchrl_tce.aggregate SWEEP_DIR [--out DIR]``.
 
 Per method (config): the IQM of the final deterministic success over tasks and seeds with a
-stratified bootstrap 95% interval (``aggregate.md``, ``aggregate.csv``), IQM learning curves
+stratified bootstrap 95% interval, and one that resamples the tasks too (``aggregate.md``,
+``aggregate.csv``), IQM learning curves
 with interval bands (``iqm_curves.png``) and performance profiles (``performance_profiles.png``);
 per task, each method's final success and training time (``per_task.md``) and its learning
 curves over env steps and over training time (``curves_<task>.png``).

@@ -57,10 +57,15 @@ def _check_scores(scores: torch.Tensor) -> torch.Tensor:
 
 
 def stratified_bootstrap(scores: torch.Tensor, statistic: Callable[[torch.Tensor], torch.Tensor] = iqm, *,
-                         num_resamples: int = 2000, confidence: float = 0.95,
+                         num_resamples: int = 2000, confidence: float = 0.95, task_bootstrap: bool = False,
                          generator: torch.Generator | None = None) -> Interval:
     """``statistic`` of ``scores`` ``[runs, tasks, ...]`` (reducing the first two dims) with a
     stratified percentile bootstrap interval.
+
+    Each resample draws every task's runs with replacement from that task's runs. With
+    ``task_bootstrap=True`` it also draws the tasks with replacement, so the interval covers
+    the choice of tasks too; with one run per task that is the only source of width (the
+    stratified interval of a single run has none).
 
     Example:
         >>> scores = torch.tensor([[0.9, 0.2], [0.7, 0.4], [0.8, 0.3]])  # 3 seeds x 2 tasks
@@ -76,7 +81,10 @@ def stratified_bootstrap(scores: torch.Tensor, statistic: Callable[[torch.Tensor
     runs, tasks = scores.shape[:2]
     # resampled run index of every (resample, run slot, task)
     index = torch.randint(runs, (num_resamples, runs, tasks), generator=generator)
-    task = torch.arange(tasks).expand(num_resamples, runs, tasks)
+    if task_bootstrap:  # resampled task of every (resample, task slot), shared by its runs
+        task = torch.randint(tasks, (num_resamples, 1, tasks), generator=generator).expand(num_resamples, runs, tasks)
+    else:
+        task = torch.arange(tasks).expand(num_resamples, runs, tasks)
     resampled = scores[index, task]  # [resamples, runs, tasks, ...]
     values = torch.stack([statistic(sample) for sample in resampled])
     alpha = (1.0 - confidence) / 2.0

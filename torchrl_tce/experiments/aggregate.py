@@ -88,9 +88,12 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
     if not methods:
         raise ValueError(f"{sweep_dir / 'results.csv'} has no runs")
     gen = torch.Generator().manual_seed(seed)
-    table = ["| method | runs x tasks | IQM final success [95% CI] | mean final success | IQM final return [95% CI] |",
-             "|---|---|---|---|---|"]
-    csv_rows = ["method,seeds,tasks,iqm_success,ci_low,ci_high,mean_success,iqm_return,return_ci_low,return_ci_high"]
+    single_seed = False
+    table = ["| method | runs x tasks | IQM final success [95% CI] | the same, tasks resampled too | "
+             "mean final success | IQM final return [95% CI] |",
+             "|---|---|---|---|---|---|"]
+    csv_rows = ["method,seeds,tasks,iqm_success,ci_low,ci_high,task_ci_low,task_ci_high,mean_success,iqm_return,"
+                "return_ci_low,return_ci_high"]
     fig_c = Figure(figsize=(6, 4))
     ax_c = fig_c.subplots()
     fig_p = Figure(figsize=(6, 4))
@@ -99,13 +102,15 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
         success, tasks = final_scores(rows, method, "success")
         returns, _ = final_scores(rows, method, "return")
         s_ci = stratified_bootstrap(success, num_resamples=num_resamples, generator=gen)
+        t_ci = stratified_bootstrap(success, num_resamples=num_resamples, task_bootstrap=True, generator=gen)
         r_ci = stratified_bootstrap(returns, num_resamples=num_resamples, generator=gen)
         seeds = success.shape[0]
-        table.append(f"| {method} | {seeds} x {len(tasks)} | {_fmt(s_ci)} | {float(success.mean()):.3f} | "
-                     f"{_fmt(r_ci)} |")
+        table.append(f"| {method} | {seeds} x {len(tasks)} | {_fmt(s_ci)} | {_fmt(t_ci)} | "
+                     f"{float(success.mean()):.3f} | {_fmt(r_ci)} |")
         csv_rows.append(",".join(str(v) for v in (
-            method, seeds, len(tasks), float(s_ci.estimate), float(s_ci.low), float(s_ci.high),
-            float(success.mean()), float(r_ci.estimate), float(r_ci.low), float(r_ci.high))))
+            method, seeds, len(tasks), float(s_ci.estimate), float(s_ci.low), float(s_ci.high), float(t_ci.low),
+            float(t_ci.high), float(success.mean()), float(r_ci.estimate), float(r_ci.low), float(r_ci.high))))
+        single_seed = single_seed or seeds == 1
         colour = f"C{index}"
         curves, steps = curve_scores(histories, method)
         c_ci = stratified_bootstrap(curves, num_resamples=num_resamples, generator=gen)
@@ -125,6 +130,9 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
         out_dir.mkdir(parents=True, exist_ok=True)
         fig.savefig(out_dir / name, dpi=80)
     write_text_atomic("\n".join(csv_rows) + "\n", out_dir / "aggregate.csv")
+    if single_seed:
+        table += ["", "One run per task: the stratified interval has no width there; the interval with the "
+                  "tasks resampled too is the uncertainty over the choice of tasks."]
     per_task = per_task_table(rows, methods)
     write_text_atomic(per_task, out_dir / "per_task.md")
     table += ["", per_task.rstrip()]
