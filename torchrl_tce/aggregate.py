@@ -2,8 +2,8 @@
 
 Per method (config): the IQM of the final deterministic success over tasks and seeds with a
 stratified bootstrap 95% interval, and one that resamples the tasks too (``aggregate.md``,
-``aggregate.csv``), IQM learning curves
-with interval bands (``iqm_curves.png``) and performance profiles (``performance_profiles.png``);
+``aggregate.csv``), IQM learning curves with interval bands (``iqm_curves.png``) and
+performance profiles (``performance_profiles.png``);
 per task, each method's final success and training time (``per_task.md``) and its learning
 curves over env steps and over training time (``curves_<task>.png``).
 """

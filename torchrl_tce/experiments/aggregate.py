@@ -113,8 +113,11 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
         single_seed = single_seed or seeds == 1
         colour = f"C{index}"
         curves, steps = curve_scores(histories, method)
-        c_ci = stratified_bootstrap(curves, num_resamples=num_resamples, generator=gen)
-        ax_c.plot(steps, c_ci.estimate, "o-", ms=3, color=colour, label=method)
+        # a single seed's stratified band has no width: its band resamples the tasks
+        one_seed = curves.shape[0] == 1
+        c_ci = stratified_bootstrap(curves, num_resamples=num_resamples, task_bootstrap=one_seed, generator=gen)
+        ax_c.plot(steps, c_ci.estimate, "o-", ms=3, color=colour,
+                  label=method + (" (1 seed: band resamples tasks)" if one_seed else ""))
         ax_c.fill_between(steps, c_ci.low, c_ci.high, color=colour, alpha=0.2)
         profile = performance_profile(success, PROFILE_THRESHOLDS, num_resamples=num_resamples, generator=gen)
         ax_p.plot(PROFILE_THRESHOLDS, profile.estimate, color=colour, label=method)
