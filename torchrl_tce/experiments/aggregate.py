@@ -55,8 +55,8 @@ def curve_scores(histories: list[dict], method: str, key: str = "eval_success") 
     tasks, seeds = _grid(histories, method)
     curves: dict[tuple[str, str], dict[float, float]] = {}
     for row in histories:
-        if row["config"] == method and row.get(key) not in (None, "", "None"):
-            curves.setdefault((row["task"], row["seed"]), {})[float(row["env_steps"])] = float(row[key])
+        if row["config"] == method and (value := _number(row.get(key))) is not None:
+            curves.setdefault((row["task"], row["seed"]), {})[float(row["env_steps"])] = value
     missing = [(t, s) for t in tasks for s in seeds if (t, s) not in curves]
     if missing:
         raise ValueError(f"{method}: no {key} history for (task, seed) {missing[:5]}")
@@ -170,9 +170,14 @@ def smoothness_table(rows: list[dict], methods: list[str]) -> str | None:
     return "\n".join(lines) + "\n" if lines else None
 
 
+def _number(value) -> float | None:
+    """A CSV cell as a float; None for an empty one."""
+    return float(value) if value not in (None, "", "None") else None
+
+
 def _train_minutes(row: dict) -> float | None:
-    value = row.get("train_s")
-    return float(value) / 60.0 if value not in (None, "", "None") else None
+    seconds = _number(row.get("train_s"))
+    return None if seconds is None else seconds / 60.0
 
 
 def per_task_table(rows: list[dict], methods: list[str]) -> str:
@@ -183,8 +188,8 @@ def per_task_table(rows: list[dict], methods: list[str]) -> str:
     for task in tasks:
         cells = []
         for method in methods:
-            values = [float(r["success"]) for r in rows if r["config"] == method and r["task"] == task
-                      and r.get("success") not in (None, "", "None")]
+            values = [v for r in rows if r["config"] == method and r["task"] == task
+                      and (v := _number(r.get("success"))) is not None]
             if not values:
                 cells.append("-")
             elif len(values) == 1:
@@ -207,10 +212,6 @@ def _runs_of(histories: list[dict], method: str, task: str) -> dict[str, list[di
         if row["config"] == method and row["task"] == task:
             runs.setdefault(row["seed"], []).append(row)
     return runs
-
-
-def _number(value) -> float | None:
-    return float(value) if value not in (None, "", "None") else None
 
 
 def plot_task_curves(histories: list[dict], rows: list[dict], methods: list[str], out_dir: str | Path,
