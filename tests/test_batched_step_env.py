@@ -6,11 +6,14 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
+from torchrl._utils import seed_generator
 from torchrl.collectors import Collector
+from torchrl.envs import SerialEnv
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 
 from torchrl_tce.envs import BatchedStepEnv, make_step_env
 from torchrl_tce.trainers import OnPolicyStepTrainer, load_config, make_on_policy_step
+from torchrl_tce.trainers.base import collection_seed
 from torchrl_tce.trainers.interaction import StepInteraction, make_step_training_env
 
 KEYS = ("observation", "is_success", "executed_pos")
@@ -41,8 +44,10 @@ def test_collector_batch_equals_separate_envs_with_partial_resets():
     done = batch["next", "done"].squeeze(-1)
     assert done.sum(-1).min() >= 2  # several episodes per copy ...
     assert len({tuple(row.nonzero().squeeze(-1).tolist()) for row in done}) == copies  # ... ending apart
+    copy_seed = seed
     for index in range(copies):
-        single = make_step_env("toy/point_mass", seed=seed + index)
+        single = make_step_env("toy/point_mass", seed=copy_seed)
+        copy_seed = seed_generator(copy_seed)
         reference = single.rollout(steps, policy(), break_when_any_done=False)
         for key in KEYS:
             assert torch.equal(batch[index][key], reference[key]), (index, key)
@@ -62,15 +67,16 @@ def test_partial_reset_leaves_the_other_copies_alone():
     assert torch.equal(td["observation"][1], before[1])
     td["action"] = action
     stepped = env.step(td)["next", "observation"]
+    seeds = [0, seed_generator(0), seed_generator(seed_generator(0))]
     # copy 1 goes on with its episode: two steps of a separate env
-    single = make_step_env("toy/point_mass", seed=1)
+    single = make_step_env("toy/point_mass", seed=seeds[1])
     ref = single.reset()
     for _ in range(2):
         ref["action"] = action[1]
         ref = single.step(ref)["next"]
     assert torch.equal(stepped[1], ref["observation"])
     for index in (0, 2):
-        single = make_step_env("toy/point_mass", seed=index)
+        single = make_step_env("toy/point_mass", seed=seeds[index])
         single.reset()
         # a reset copy starts its seed's second episode: the next context of a fresh env
         second = single.reset()
@@ -78,13 +84,19 @@ def test_partial_reset_leaves_the_other_copies_alone():
         assert not torch.equal(td["observation"][index], before[index])
 
 
-def test_set_seed_gives_each_copy_its_own_seed_and_returns_the_next():
-    env = BatchedStepEnv("metaworld/reach-v3", 2)
-    assert env.set_seed(5) == 7
+def test_set_seed_seeds_the_copies_as_a_serial_env_and_returns_its_next_seed():
+    copies = 3
+    env = BatchedStepEnv("metaworld/reach-v3", copies)
+    serial = SerialEnv(copies, lambda: make_step_env("metaworld/reach-v3"))
+    assert env.set_seed(5) == serial.set_seed(5)
     first = env.reset()["observation"]
-    for index in range(2):
-        assert torch.equal(first[index], make_step_env("metaworld/reach-v3", seed=5 + index).reset()["observation"])
-    assert not torch.equal(first[0], first[1])
+    torch.testing.assert_close(first, serial.reset()["observation"], rtol=0, atol=0)
+    serial.close()
+    assert len({tuple(row.tolist()) for row in first}) == copies
+    # runs seeded s and s + 1 share no copy's stream (with s + i seeds they would share all but one)
+    env.set_seed(6)
+    shifted = env.reset()["observation"]
+    assert not any(torch.equal(a, b) for a in first for b in shifted)
     # static: every copy starts from the seed's first episode
     assert env.set_seed(9, static_seed=True) == 9
     same = env.reset()["observation"]
@@ -153,3 +165,28 @@ def test_ppo_trainer_batch_keeps_copies_apart(tmp_path):
             for copy in range(5):
                 alone = trainer.loss.value_estimator(batch[worker, copy].clone())["advantage"]
                 torch.testing.assert_close(whole[worker, copy], alone, rtol=1e-5, atol=1e-6)
+
+
+def test_collection_seeds_of_runs_resumes_and_evaluation_never_coincide():
+    seeds = [collection_seed(seed, iteration) for seed in range(3) for iteration in range(2000)]
+    assert len(set(seeds)) == len(seeds)
+    assert not set(seeds) & {seed + 100_000 for seed in range(3)}  # the evaluation envs' seeds
+    assert all(0 <= s < 2**32 for s in seeds)
+
+
+def test_neighbouring_seeds_collect_from_different_episode_streams(tmp_path):
+    """Seeds 0 and 1 of a run with 2 workers x 5 copies: no first context in common."""
+    contexts = []
+    for seed in (0, 1):
+        cfg = load_config("configs/ppo_point_mass.yaml", [f"log.out_dir={tmp_path / str(seed)}", "log.logger=none",
+                                                         "env.num_workers=2", "step.envs_per_worker=5",
+                                                         f"seed={seed}"])
+        collector = OnPolicyStepTrainer(cfg)._make_collector()
+        try:
+            batch = next(iter(collector))
+        finally:
+            collector.shutdown()
+        starts = batch["observation"][..., 0, 4:].reshape(10, 2)
+        contexts.append({tuple(row.tolist()) for row in starts})
+    assert len(contexts[0]) == len(contexts[1]) == 10
+    assert not contexts[0] & contexts[1]

@@ -124,3 +124,15 @@ def test_pink_module_errors():
     with pytest.raises(ValueError, match="steps"):
         PinkNoiseModule(action_dim=1, horizon=1)
     assert math.isfinite(module.beta)
+
+
+def test_building_the_module_leaves_torchs_random_state_alone():
+    """SAC and PINK runs of one seed build the same networks: the module draws nothing."""
+    torch.manual_seed(3)
+    before = torch.get_rng_state()
+    PinkNoiseModule(4, 500, 1.0)
+    assert torch.equal(torch.get_rng_state(), before)
+    with pytest.raises(ValueError, match="steps"):
+        PinkNoiseModule(4, 1, 1.0)
+    with pytest.raises(ValueError, match="beta"):
+        PinkNoiseModule(4, 10, -1.0)

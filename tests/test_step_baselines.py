@@ -159,6 +159,9 @@ def test_trpl_needs_a_diagonal_projection(tmp_path):
         TRPLLoss(parts.actor, parts.critic, make_projection("kl", eps_mean=0.1, eps_cov=0.1))
     with pytest.raises(Exception, match="projection"):
         config("trpl", tmp_path, "projection.name=none")
+    # its loss has no entropy control: a schedule would be ignored, so it is an error
+    with pytest.raises(Exception, match=r"projection\.entropy_schedule.*TRPL"):
+        config("trpl", tmp_path, "projection.entropy_schedule=linear", "projection.entropy_target=0")
 
 
 @pytest.mark.parametrize("override, field", [

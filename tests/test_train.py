@@ -163,6 +163,8 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     pytest.param("device=cuda", "device", marks=pytest.mark.skipif(
         torch.cuda.is_available(), reason="a CUDA device is present")),
     ("device=cuda:99", "device"),
+    ("seed=-1", "seed"),
+    ("eval.final_seed=-5", "eval.final_seed"),
 ])
 def test_config_errors_name_the_field(tmp_path, override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl._utils import seed_generator
 from torchrl.envs import EnvBase
 
 from torchrl_tce.envs.make import StepInfoWrapper, make_step_env, make_task
@@ -19,9 +20,12 @@ class BatchedStepEnv(EnvBase):
     A step costs one policy call and one tensordict for all copies, where ``num_envs`` separate
     envs cost one each: on Meta-World that per-step overhead is most of a step's time. Episodes
     end per copy; a collector resets only the copies that are done (TorchRL's ``"_reset"``
-    mask). ``set_seed(s)`` seeds the next reset of every copy, copy ``i`` with ``s + i``, so
-    copy ``i`` sees the episodes of ``make_step_env(name, seed=s + i)``; ``set_seed(s,
-    static_seed=True)`` starts every copy from the first episode of ``s``.
+    mask). ``set_seed(s)`` seeds the next reset of every copy as a
+    :class:`~torchrl.envs.SerialEnv` of ``num_envs`` step envs seeds its envs: copy 0 with
+    ``s``, every next copy with TorchRL's ``seed_generator`` of the one before, so copy ``i``
+    sees the episodes of that SerialEnv's env ``i`` (and runs seeded ``s`` and ``s + 1`` share
+    no copy's episodes); ``set_seed(s, static_seed=True)`` starts every copy from the first
+    episode of ``s``.
 
     Example:
         >>> env = BatchedStepEnv("toy/point_mass", num_envs=3, seed=0)
@@ -57,18 +61,21 @@ class BatchedStepEnv(EnvBase):
         return len(self.tasks)
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
-        """Copy ``i`` draws its next episode from ``seed + i`` and the seed of a next env,
-        ``seed + num_envs``, is returned; with ``static_seed`` every copy draws from ``seed``
-        (as every env of a :class:`~torchrl.envs.SerialEnv` does) and ``seed`` is returned."""
+        """Copy 0 draws its next episode from ``seed``, copy ``i + 1`` from
+        ``seed_generator`` of copy ``i``'s seed, and the seed of a next env (``seed_generator``
+        of the last copy's) is returned, as a :class:`~torchrl.envs.SerialEnv` does; with
+        ``static_seed`` every copy draws from ``seed`` and ``seed`` is returned."""
         if seed is None or static_seed:
             self._pending_seeds = [None if seed is None else int(seed)] * self.num_envs
             return seed
         self._set_seed(seed)
-        return int(seed) + self.num_envs
+        return seed_generator(self._pending_seeds[-1])
 
     def _set_seed(self, seed: int | None) -> None:
-        self._pending_seeds = [None if seed is None else int(seed) + index
-                               for index in range(self.num_envs)]
+        seeds = [None if seed is None else int(seed)]
+        while len(seeds) < self.num_envs:
+            seeds.append(None if seed is None else seed_generator(seeds[-1]))
+        self._pending_seeds = seeds
 
     def _entry(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, np.ndarray]:
         entry = {"observation": obs}

@@ -20,6 +20,13 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 __all__ = ["PinkNoiseModule", "powerlaw_noise"]
 
 
+def _check_sequence(steps: int, beta: float) -> None:
+    if int(steps) != steps or steps < 2:
+        raise ValueError(f"steps must be an integer >= 2, got {steps}")
+    if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta >= 0):
+        raise ValueError(f"beta must be a finite float >= 0, got {beta}")
+
+
 def powerlaw_noise(shape: tuple[int, ...] | torch.Size, steps: int, beta: float = 1.0, *,
                    generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32,
                    device: torch.device | str | None = None) -> torch.Tensor:
@@ -37,10 +44,7 @@ def powerlaw_noise(shape: tuple[int, ...] | torch.Size, steps: int, beta: float 
         >>> x.shape, round(float(x.var()), 1)
         (torch.Size([2000, 256]), 1.0)
     """
-    if int(steps) != steps or steps < 2:
-        raise ValueError(f"steps must be an integer >= 2, got {steps}")
-    if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta >= 0):
-        raise ValueError(f"beta must be a finite float >= 0, got {beta}")
+    _check_sequence(steps, beta)
     steps = int(steps)
     bins = steps // 2 + 1
     freqs = torch.arange(bins, dtype=torch.float64) / steps
@@ -105,9 +109,9 @@ class PinkNoiseModule(TensorDictModuleBase):
         if (low is None) != (high is None):
             raise ValueError("give both low and high (a tanh-squashed policy) or neither")
         self.action_dim = int(action_dim)
+        _check_sequence(horizon, beta)  # without a draw: building it leaves torch's RNG alone
         self.horizon = int(horizon)
         self.beta = float(beta)
-        powerlaw_noise((1,), self.horizon, self.beta)  # validates horizon and beta
         self.low = None if low is None else torch.as_tensor(low, dtype=torch.float32)
         self.high = None if high is None else torch.as_tensor(high, dtype=torch.float32)
         if self.low is not None and not bool((self.high > self.low).all()):

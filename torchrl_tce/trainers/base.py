@@ -39,6 +39,14 @@ def linear_lr_factor(iteration: int, final: float, horizon: int) -> float:
     return 1.0 - (1.0 - final) * min(iteration, horizon) / horizon
 
 
+def collection_seed(seed: int, iteration: int) -> int:
+    """The seed of the collectors built at ``iteration`` (the start, or a resume) of run ``seed``.
+
+    A hash of both (numpy's ``SeedSequence``), so the streams of a resumed run, of other seeds
+    and of the evaluation env (``seed + 100000``) never start at the same seed."""
+    return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0])
+
+
 @contextlib.contextmanager
 def torch_threads(num_threads: int):
     """Runs the block with ``num_threads`` intra-op threads and restores the count found."""
@@ -111,8 +119,7 @@ class Trainer:
     # ------------------------------------------------------------ collection
     def _make_collector(self):
         cfg = self.cfg
-        # fresh, reproducible episodes after a resume: every worker's env draws its own stream
-        seed = cfg.seed + 1000 * self.iteration
+        seed = collection_seed(cfg.seed, self.iteration)
         kwargs = dict(policy=self.collect_policy, frames_per_batch=self.interaction.frames_per_batch,
                       total_frames=-1, exploration_type=ExplorationType.RANDOM,
                       auto_register_policy_transforms=False, postproc=self.interaction.postproc())

@@ -335,6 +335,9 @@ def _require(condition: bool, field_name: str, message: str) -> None:
 def validate(cfg: RunConfig) -> RunConfig:
     """Range checks that the schema's types cannot express; errors name the field."""
     _require(cfg.algorithm in ALGORITHMS, "algorithm", f"must be one of {ALGORITHMS}")
+    # numpy's SeedSequence (the collectors' seeds) and gymnasium take non-negative seeds only
+    _require(cfg.seed >= 0, "seed", "must be >= 0")
+    _require(cfg.eval.final_seed >= 0, "eval.final_seed", "must be >= 0")
     sac = cfg.sac
     _require(sac.action_bound > 0, "sac.action_bound", "must be > 0")
     _require(sac.buffer_size >= 1, "sac.buffer_size", "must be >= 1")
@@ -424,6 +427,9 @@ def validate(cfg: RunConfig) -> RunConfig:
              f"must be one of {ENTROPY_SCHEDULES}")
     _require(cfg.projection.entropy_schedule == "none" or cfg.projection.entropy_target is not None,
              "projection.entropy_target", "must be set when projection.entropy_schedule is used")
+    _require(cfg.algorithm != "trpl" or cfg.projection.entropy_schedule == "none",
+             "projection.entropy_schedule", "TRPL projects per-step Gaussians without entropy "
+             "control: leave it 'none'")
     _require(not cfg.projection.cpu_thread_pool or cfg.projection.name == "kl",
              "projection.cpu_thread_pool", "applies to projection.name=kl only")
     _require(cfg.segments.num_boundaries >= 2, "segments.num_boundaries", "must be >= 2")

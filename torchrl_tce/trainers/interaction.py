@@ -127,8 +127,8 @@ class StepInteraction:
 
     def env_fn(self, seed: int | None, num_envs: int = 1):
         """A picklable factory of the training env (one env, e.g. for evaluation; ``num_envs >
-        1``: a :class:`~torchrl_tce.envs.BatchedStepEnv` of that many copies, copy ``i`` seeded
-        ``seed + i``) whose first episode draws from ``seed``."""
+        1``: a :class:`~torchrl_tce.envs.BatchedStepEnv` of that many copies, seeded as a
+        SerialEnv's envs) whose first episode draws from ``seed``."""
         return functools.partial(make_step_training_env, self.cfg.env.name, seed=seed,
                                  gsde_dims=self.gsde_dims, num_envs=num_envs,
                                  **dict(self.cfg.env.task_kwargs))
