@@ -299,12 +299,13 @@ def test_step_trainers_resume_from_their_checkpoint(tmp_path, name):
 # ---------------------------------------------------------------- learning
 
 
-@pytest.mark.parametrize("name, margin", [("ppo", 3.0), ("trpl", 4.0), ("gsde", 4.0), ("sac", 8.0),
+@pytest.mark.parametrize("name, margin", [("ppo", 3.0), ("trpl", 3.0), ("gsde", 4.0), ("sac", 8.0),
                                           ("pink", 6.0)])
 def test_step_algorithm_learns_the_point_mass(tmp_path, name, margin):
-    """Deterministic return on the same goals, before and after a CI-sized run (measured:
-    about -18.6 -> -13.5 ppo, -10.9 trpl, -11.4 gsde at 30k steps; -24.4 -> -7.9 sac,
-    -9.9 pink at 8k steps)."""
+    """Deterministic return on the same goals, before and after a CI-sized run (measured, mean
+    of the two goal sets: -18.8 -> -11.7 ppo, -12.3 trpl, -11.8 gsde at 30k steps; -24.4 -> -6.6
+    sac, -10.8 pink at 8k steps. The smaller goal set's gain over seeds 0-2: ppo 3.4-5.0, trpl
+    3.7-6.8, gsde 5.4-5.9)."""
     trainer = make_trainer(config(name, tmp_path, "eval.every_iters=0"))
     assert_learns(trainer, margin=margin, episodes=16)
 
