@@ -37,8 +37,10 @@ projection:
   eps_cov: 5.0e-4
   trust_region_coef: 1.0
   # the entropy bound falls linearly from the initial policy's entropy to 0 per dimension
+  # over the official run's 7500 iterations (this run's 20M steps are fewer iterations)
   entropy_schedule: linear
   entropy_target: 0.0
+  entropy_schedule_iters: 7500
 segments:
   num_boundaries: 25
 advantage:

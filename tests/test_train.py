@@ -164,6 +164,7 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
         torch.cuda.is_available(), reason="a CUDA device is present")),
     ("device=cuda:99", "device"),
     ("seed=-1", "seed"),
+    ("projection.entropy_schedule_iters=0", "projection.entropy_schedule_iters"),
     ("eval.final_seed=-5", "eval.final_seed"),
 ])
 def test_config_errors_name_the_field(tmp_path, override, field):
@@ -253,15 +254,22 @@ def test_minibatches_come_from_a_replay_buffer_without_replacement(tmp_path, mon
     assert seen["actor"][:3] != seen["actor"][3:]  # reshuffled per epoch
 
 
-def test_entropy_schedule_reaches_the_projection_through_the_iteration(tmp_path, monkeypatch):
+@pytest.mark.parametrize("horizon", [None, 12])
+def test_entropy_schedule_reaches_the_projection_through_the_iteration(tmp_path, monkeypatch, horizon):
+    """The bound falls linearly from the initial policy's entropy to the target over the run's
+    iterations, or over ``projection.entropy_schedule_iters`` (an official run's length)."""
     cfg = config(tmp_path, "train.total_env_steps=4800", "policy.epochs=1", "critic.epochs=1",
                  "projection.entropy_schedule=linear", "projection.entropy_target=-30.0",
-                 "eval.every_iters=0", "eval.final_episodes=0", "log.logger=none")
+                 "eval.every_iters=0", "eval.final_episodes=0", "log.logger=none",
+                 *([] if horizon is None else [f"projection.entropy_schedule_iters={horizon}"]))
     trainer = TCETrainer(cfg)
     schedule = trainer.loss.projection.entropy_schedule
     # starts at the initial policy's entropy (init_std 0.2 in 8 dimensions), ends at the target
-    assert schedule(0) == pytest.approx(8 * (0.5 * (1 + math.log(2 * math.pi)) + math.log(0.2)))
-    assert schedule(trainer.num_iters) == pytest.approx(-30.0)
+    initial = 8 * (0.5 * (1 + math.log(2 * math.pi)) + math.log(0.2))
+    total = horizon or trainer.num_iters
+    assert trainer.num_iters == 3 and total in (3, 12)
+    for step in range(total + 3):
+        assert schedule(step) == pytest.approx(initial + (-30.0 - initial) * min(step, total) / total)
     bounds = []
     actor_loss = trainer.loss.actor_loss
 

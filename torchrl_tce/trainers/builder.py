@@ -187,7 +187,7 @@ def make_projection_of(cfg: RunConfig, num_params: int, num_iters: int) -> BaseP
                                                         dtype=torch.float64), diagonal=True))
         schedule = EntropySchedule(pj.entropy_schedule, target=pj.entropy_target,
                                    initial=None if pj.entropy_schedule == "constant" else initial,
-                                   total_steps=max(num_iters, 1))
+                                   total_steps=pj.entropy_schedule_iters or max(num_iters, 1))
     extra = {"cpu_thread_pool": True} if pj.cpu_thread_pool else {}
     if cfg.policy.diagonal_cov:
         extra["diagonal"] = True

@@ -113,6 +113,9 @@ class ProjectionConfig:
     # (nats, whole Gaussian) scheduled over the iterations; "none" switches it off
     entropy_schedule: str = "none"
     entropy_target: float | None = None
+    # iterations over which the linear / exponential schedule reaches its target; null: the
+    # run's iterations (an official run's schedule spans its own length, e.g. 7500 for box pushing)
+    entropy_schedule_iters: int | None = None
     # start of the linear / exponential schedule; null: the initial policy's entropy
     entropy_initial: float | None = None
     # KL only: per-row eigenvalues on a CPU thread pool (helps contextual covariances only;
@@ -427,6 +430,8 @@ def validate(cfg: RunConfig) -> RunConfig:
              f"must be one of {ENTROPY_SCHEDULES}")
     _require(cfg.projection.entropy_schedule == "none" or cfg.projection.entropy_target is not None,
              "projection.entropy_target", "must be set when projection.entropy_schedule is used")
+    _require(cfg.projection.entropy_schedule_iters is None or cfg.projection.entropy_schedule_iters >= 1,
+             "projection.entropy_schedule_iters", "must be >= 1 or null (null = the run's iterations)")
     _require(cfg.algorithm != "trpl" or cfg.projection.entropy_schedule == "none",
              "projection.entropy_schedule", "TRPL projects per-step Gaussians without entropy "
              "control: leave it 'none'")
