@@ -1,12 +1,14 @@
 # The step-based baselines against TCE on Meta-World reach-v3 and push-v3: PPO, TRPL, gSDE, SAC
 # and PINK, and TCE itself (configs/tce_metaworld_reach.yaml), seeds 0-2, at TCE's default
 # budget (800k env steps). 36 runs, 15-60 min each at 2 CPU cores per run; the sweep skips
-# finished runs and resumes killed ones, so it can be spread over several sessions (keep each
-# finished run's final_eval.json and history.csv in place). `python -m torchrl_tce.aggregate
-# runs/sweeps/step_baselines_metaworld` then draws one figure per task (curves_<task>.png) with
-# every method's training time.
+# finished runs and resumes killed ones, so it can be spread over several sessions or machines.
+# Its folder lies in docs/results so that finished runs are committed with the project: each
+# run's config.yaml, history.csv, final_eval.json and analysis.json are tracked, its checkpoint,
+# log and per-run figures are git-ignored (a run unfinished on a machine that goes away starts
+# again). `python -m torchrl_tce.aggregate docs/results/sweeps/step_baselines_metaworld` then
+# draws one figure per task (curves_<task>.png) with every method's training time.
 name: step_baselines_metaworld
-out_dir: runs/sweeps
+out_dir: docs/results/sweeps
 configs:
   - configs/tce_metaworld_reach.yaml
   - configs/ppo_metaworld.yaml
