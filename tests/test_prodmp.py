@@ -252,6 +252,14 @@ def test_segment_regularisation_and_dense_marginal():
     diff = reg.covariance_matrix - raw.covariance_matrix
     max_diag = raw.covariance_matrix.diagonal(dim1=-2, dim2=-1).amax(-1)
     torch.testing.assert_close(diff, 1e-2 * max_diag[:, None, None] * torch.eye(8, dtype=F64))
+    # reg_scope="batch": one maximum over both episodes' diagonals
+    batch = mp.marginal_distribution(times, loc, scale_tril, init_time, init_pos, init_vel, reg=1e-2,
+                                     reg_scope="batch")
+    assert max_diag[0] != max_diag[1]
+    torch.testing.assert_close(batch.covariance_matrix - raw.covariance_matrix,
+                               1e-2 * max_diag.max() * torch.eye(8, dtype=F64).expand(2, 8, 8))
+    with pytest.raises(ValueError, match="reg_scope"):
+        mp.marginal_distribution(times, loc, scale_tril, init_time, init_pos, init_vel, reg_scope="dof")
     # Dense H Sigma H^T for comparison.
     lmap = mp.linear_map(times, init_time, init_pos, init_vel)
     dense, offset = lmap.dense()

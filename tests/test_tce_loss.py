@@ -61,13 +61,15 @@ def setup(contextual_cov=False, projection="kl", seed=0, terminate_at=None, **pr
     return mp, net, loss, td
 
 
-def direct_segment_log_prob(mp, loc, scale_tril, td, reg):
+def direct_segment_log_prob(mp, loc, scale_tril, td, reg, scope="each"):
     """log N(x; H mu + c, H S H^T + reg*max(diag) I) with a dense H built per segment, the
-    positions read from the trajectory at the boundary indices, times t0 + (index + 1) dt."""
+    positions read from the trajectory at the boundary indices, times t0 + (index + 1) dt; the
+    max over the segment's own diagonal (``scope="each"``) or over every segment of the batch."""
     index = td["segments", "index"]
     out = torch.zeros(index.shape[:2], dtype=torch.float64)
     mp64 = ProDMP(num_dof=D, num_basis=4, tau=1.0, alpha=10.0, dt=DT, auto_scale_basis=True,
                   dtype=torch.float64)
+    terms = {}
     for n in range(index.shape[0]):
         L = (scale_tril if scale_tril.ndim == 2 else scale_tril[n]).double()
         for k in range(index.shape[1]):
@@ -75,10 +77,13 @@ def direct_segment_log_prob(mp, loc, scale_tril, td, reg):
             lmap = mp64.linear_map(times, td["init_time"][n, 0].double(), td["init_pos"][n].double(),
                                    td["init_vel"][n].double())
             H, c = lmap.dense()
-            cov = H @ (L @ L.T) @ H.T
-            cov = cov + reg * cov.diagonal().max() * torch.eye(cov.shape[0], dtype=torch.float64)
-            x = ProDMP.flatten_dof_major(td["action", "pos"][n, index[n, k]].double())
-            out[n, k] = MultivariateNormal(H @ loc[n].double() + c, cov).log_prob(x)
+            terms[n, k] = H @ loc[n].double() + c, H @ (L @ L.T) @ H.T
+    batch_max = max(float(cov.diagonal().max()) for _, cov in terms.values())
+    for (n, k), (mean, cov) in terms.items():
+        largest = batch_max if scope == "batch" else cov.diagonal().max()
+        cov = cov + reg * largest * torch.eye(cov.shape[0], dtype=torch.float64)
+        x = ProDMP.flatten_dof_major(td["action", "pos"][n, index[n, k]].double())
+        out[n, k] = MultivariateNormal(mean, cov).log_prob(x)
     return out
 
 
@@ -90,6 +95,25 @@ def test_segment_log_prob_matches_direct_multivariate_normal(contextual_cov):
     expected = direct_segment_log_prob(mp, td["loc"], scale, td, loss.segment_reg)
     torch.testing.assert_close(logp.double(), expected, rtol=1e-4, atol=1e-3)
     assert ("segments", "old_log_prob") in td.keys(True)  # cached inside the segment container
+
+
+@pytest.mark.parametrize("contextual_cov", [False, True])
+def test_segment_reg_scope_batch_takes_one_maximum_over_the_batch(contextual_cov):
+    """``segment_reg_scope="batch"``: the regulariser is reg times the largest variance of all
+    segments of all episodes (the original implementation's choice), not each segment's own."""
+    mp, net, loss, td = setup(contextual_cov)
+    scale = td["scale_tril"] if contextual_cov else td["scale_tril"][0]
+    reg = 1e-2  # large enough for the two scopes to differ far beyond the tolerance
+    expected = {scope: direct_segment_log_prob(mp, td["loc"], scale, td, reg, scope) for scope in ("each", "batch")}
+    assert (expected["each"] - expected["batch"]).abs().max() > 0.1
+    for scope in ("each", "batch"):
+        scoped = TCELoss(loss.actor_network, loss.critic_network, mp, loss.projection, segment_reg=reg,
+                         segment_reg_scope=scope)
+        scoped.make_value_estimator(gamma=1.0, lmbda=0.95)
+        logp = scoped.segment_log_prob(td, td["loc"], td["scale_tril"])
+        torch.testing.assert_close(logp.double(), expected[scope], rtol=1e-4, atol=1e-3)
+    with pytest.raises(ValueError, match="segment_reg_scope"):
+        TCELoss(loss.actor_network, loss.critic_network, mp, loss.projection, segment_reg_scope="episode")
 
 
 def test_forward_is_a_drop_in_that_leaves_the_input_alone():

@@ -166,6 +166,7 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     ("seed=-1", "seed"),
     ("projection.entropy_schedule_iters=0", "projection.entropy_schedule_iters"),
     ("eval.final_seed=-5", "eval.final_seed"),
+    ("train.segment_reg_scope=episode", "train.segment_reg_scope"),
 ])
 def test_config_errors_name_the_field(tmp_path, override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
@@ -293,6 +294,8 @@ def test_builder_gives_the_trainers_components(tmp_path):
     assert tce.sampler.num_boundaries == trainer.sampler.num_boundaries == cfg.segments.num_boundaries
     assert tce.critic.in_keys == trainer.critic.in_keys == [("next", "step_obs")]
     assert tce.estimator.lmbda == trainer.loss.value_estimator.lmbda == cfg.advantage.lmbda
+    assert tce.loss.segment_reg_scope == "each"
+    assert make_tce(config(tmp_path, "train.segment_reg_scope=batch")).loss.segment_reg_scope == "batch"
     for key, value in tce.policy_net.state_dict().items():
         assert value.shape == trainer.policy_net.state_dict()[key].shape
     # the trainer's CPU collection policy is a copy, synchronised with the learner

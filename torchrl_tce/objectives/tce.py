@@ -13,7 +13,7 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_tce.layout import batch_scalar, require
-from torchrl_tce.modules.prodmp import ProDMP, SegmentBasis
+from torchrl_tce.modules.prodmp import REG_SCOPES, ProDMP, SegmentBasis
 from torchrl_tce.objectives.episodic import ProjectedEpisodicLoss
 from torchrl_tce.objectives.projected import (
     all_rows_equal,
@@ -95,7 +95,11 @@ class TCELoss(ProjectedEpisodicLoss):
             :attr:`iteration`.
         entropy_coef: ``c_H``.
         critic_coef: factor of the critic loss in :meth:`forward`.
-        segment_reg: relative regularisation of the segment covariances.
+        segment_reg: relative regularisation of the segment covariances: ``segment_reg``
+            times the largest variance is added to their diagonal.
+        segment_reg_scope: where that largest variance is taken: ``"each"`` (default, every
+            segment its own) or ``"batch"`` (one over all episodes, segments and DoFs of the
+            batch passed to the loss, as the original implementation does).
         clip_epsilon: if given, the objective is PPO's clipped surrogate
             ``min(r A, clip(r, 1 - eps, 1 + eps) A)`` per segment instead of ``r A``.
 
@@ -180,14 +184,18 @@ class TCELoss(ProjectedEpisodicLoss):
         entropy_coef: float = 0.0,
         critic_coef: float = 1.0,
         segment_reg: float = 1e-4,
+        segment_reg_scope: str = "each",
         clip_epsilon: float | None = None,
     ) -> None:
         if not isinstance(prodmp, ProDMP):
             raise TypeError(f"prodmp must be a ProDMP, got {type(prodmp).__name__}")
+        if segment_reg_scope not in REG_SCOPES:
+            raise ValueError(f"segment_reg_scope must be one of {REG_SCOPES}, got {segment_reg_scope!r}")
         super().__init__(actor_network, critic_network, projection, entropy_coef=entropy_coef,
                          critic_coef=critic_coef, clip_epsilon=clip_epsilon, segment_reg=segment_reg)
         self.prodmp = prodmp
         self.segment_reg = float(segment_reg)
+        self.segment_reg_scope = segment_reg_scope
 
     # ------------------------------------------------------------ keys
     @property
@@ -273,7 +281,8 @@ class TCELoss(ProjectedEpisodicLoss):
 
     def _log_prob(self, basis: SegmentBasis, positions: torch.Tensor, loc: torch.Tensor,
                   scale_tril: torch.Tensor) -> torch.Tensor:
-        dist = self.prodmp.segment_distribution_from(basis, loc, scale_tril, reg=self.segment_reg)
+        dist = self.prodmp.segment_distribution_from(basis, loc, scale_tril, reg=self.segment_reg,
+                                                     reg_scope=self.segment_reg_scope)
         return dist.log_prob(positions)
 
     def segment_log_prob(self, tensordict: TensorDictBase, loc: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:

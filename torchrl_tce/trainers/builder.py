@@ -284,7 +284,7 @@ def make_tce(cfg: RunConfig, env: EnvBase | None = None, device: str | torch.dev
     loss = TCELoss(actor, critic, prodmp,
                    make_projection_of(cfg, prodmp.num_params, num_iterations(cfg, info)),
                    entropy_coef=cfg.train.entropy_coef, segment_reg=cfg.train.segment_reg,
-                   clip_epsilon=cfg.train.clip_epsilon)
+                   segment_reg_scope=cfg.train.segment_reg_scope, clip_epsilon=cfg.train.clip_epsilon)
     ac = cfg.advantage
     loss.make_value_estimator(gamma=ac.gamma, lmbda=ac.lmbda, mode=ac.mode, normalize=ac.normalize)
     sampler = SegmentSampler(info.num_steps, cfg.segments.num_boundaries, mode=cfg.segments.mode,

@@ -11,6 +11,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from torchrl_tce.envs.episodic import INVALID_TRAJECTORY_RULES
+from torchrl_tce.modules.prodmp import REG_SCOPES
 
 
 @dataclass
@@ -147,6 +148,9 @@ class TrainConfig:
     episodes_per_iter: int = 16
     entropy_coef: float = 0.0
     segment_reg: float = 1e-4
+    # TCE: segment_reg times each segment's own largest variance ("each") or the batch's
+    # largest ("batch", the original implementation); docs/design.md §5
+    segment_reg_scope: str = "each"
     # learning rates decay linearly from 1 to lr_final_factor over lr_schedule_iters iterations
     # (null: the run's iterations) and stay there
     lr_final_factor: float = 0.01
@@ -411,6 +415,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     _require(cfg.train.dtype in DTYPES, "train.dtype", f"must be one of {sorted(DTYPES)}")
     _require(cfg.train.entropy_coef >= 0, "train.entropy_coef", "must be >= 0")
     _require(cfg.train.segment_reg >= 0, "train.segment_reg", "must be >= 0")
+    _require(cfg.train.segment_reg_scope in REG_SCOPES, "train.segment_reg_scope",
+             f"must be one of {list(REG_SCOPES)}, got {cfg.train.segment_reg_scope!r}")
     _require(cfg.train.max_grad_norm is None or cfg.train.max_grad_norm > 0, "train.max_grad_norm",
              "must be > 0 or null")
     for name, net in (("policy", cfg.policy), ("critic", cfg.critic)):

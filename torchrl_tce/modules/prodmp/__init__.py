@@ -3,7 +3,7 @@
 from torchrl_tce.modules.prodmp.basis import NormalizedRBFBasis, ProDMPBasis, cumulative_trapezoid
 from torchrl_tce.modules.prodmp.phase import ExpDecayPhase
 from torchrl_tce.modules.prodmp.presets import PRODMP_PRESETS
-from torchrl_tce.modules.prodmp.primitive import LinearMap, ProDMP, SegmentBasis
+from torchrl_tce.modules.prodmp.primitive import REG_SCOPES, LinearMap, ProDMP, SegmentBasis
 from torchrl_tce.modules.prodmp.tensordict_module import ProDMPModule
 
 __all__ = [
@@ -11,6 +11,7 @@ __all__ = [
     "LinearMap",
     "NormalizedRBFBasis",
     "PRODMP_PRESETS",
+    "REG_SCOPES",
     "ProDMP",
     "ProDMPBasis",
     "ProDMPModule",

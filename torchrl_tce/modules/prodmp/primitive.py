@@ -13,6 +13,9 @@ from torchrl_tce.modules.prodmp.phase import ExpDecayPhase
 
 #: variance floor (rad^2) of the covariance regularisation: see :meth:`ProDMP._gaussian`
 DEGENERATE_VARIANCE = 1e-12
+#: what the maximum of the covariance regularisation runs over: each covariance's own diagonal,
+#: or every diagonal entry of the batch (all episodes, segments and DoFs of one call)
+REG_SCOPES = ("each", "batch")
 
 
 class LinearMap(NamedTuple):
@@ -337,6 +340,11 @@ class ProDMP(nn.Module):
         if not reg >= 0:
             raise ValueError(f"reg must be >= 0, got {reg}")
 
+    @staticmethod
+    def _check_reg_scope(reg_scope: str) -> None:
+        if reg_scope not in REG_SCOPES:
+            raise ValueError(f"reg_scope must be one of {REG_SCOPES}, got {reg_scope!r}")
+
     # ------------------------------------------------------------------ maths
     def _interpolate(self, times: torch.Tensor, tau: torch.Tensor | None = None,
                      delay: torch.Tensor | None = None) -> torch.Tensor:
@@ -482,12 +490,13 @@ class ProDMP(nn.Module):
         init_vel: torch.Tensor,
         reg: float = 1e-4,
         derivative: bool = False,
+        reg_scope: str = "each",
     ) -> MultivariateNormal:
         """Gaussian of the trajectory values at ``M`` times for ``w ~ N(loc, L L^T)``.
 
         Mean and covariance as in :meth:`marginal_mean_cov` (event ``D*M``, DoF-major). Because
-        the boundary condition pins the trajectory, ``reg * max(diag)`` (detached, per
-        distribution) is added to the diagonal.
+        the boundary condition pins the trajectory, ``reg * max(diag)`` (detached) is added to
+        the diagonal; ``reg_scope`` says over what the maximum runs (:data:`REG_SCOPES`).
 
         Args:
             times: ``[*, M]``.
@@ -497,13 +506,17 @@ class ProDMP(nn.Module):
             init_time, init_pos, init_vel: boundary condition, ``[*]``, ``[*, D]``, ``[*, D]``.
             reg: relative diagonal regularisation (>= 0).
             derivative: velocities instead of positions.
+            reg_scope: ``"each"`` (every distribution of the batch its own maximum) or
+                ``"batch"`` (one maximum over the whole batch).
         """
-        if self.validate_args and not reg >= 0:  # the rest is checked by marginal_mean_cov
-            raise ValueError(f"reg must be >= 0, got {reg}")
+        if self.validate_args:  # the rest is checked by marginal_mean_cov
+            if not reg >= 0:
+                raise ValueError(f"reg must be >= 0, got {reg}")
+            self._check_reg_scope(reg_scope)
         mean, cov = self.marginal_mean_cov(
             times, loc, scale_tril, init_time, init_pos, init_vel, derivative=derivative
         )
-        return self._gaussian(mean, cov, reg)
+        return self._gaussian(mean, cov, reg, reg_scope)
 
     def segment_distribution(
         self,
@@ -514,6 +527,7 @@ class ProDMP(nn.Module):
         init_pos: torch.Tensor,
         init_vel: torch.Tensor,
         reg: float = 1e-4,
+        reg_scope: str = "each",
     ) -> MultivariateNormal:
         """Joint Gaussian of the positions at the two boundary times of each segment.
 
@@ -522,13 +536,15 @@ class ProDMP(nn.Module):
             loc: ``[*, P]``; scale_tril: ``[*, P, P]`` or shared ``[P, P]``.
             init_time, init_pos, init_vel: ``[*]``, ``[*, D]``, ``[*, D]``.
             reg: relative diagonal regularisation.
+            reg_scope: ``"each"``: ``reg`` times each segment's own largest variance;
+                ``"batch"``: times the largest variance of all segments of all episodes.
 
         Returns:
             MultivariateNormal with batch ``[*, K]`` and event ``2 D`` (DoF-major: use
             ``ProDMP.flatten_dof_major(positions)`` on sampled positions ``[*, K, 2, D]``).
         """
         basis = self.segment_basis(segment_times, init_time, init_pos, init_vel)
-        return self.segment_distribution_from(basis, loc, scale_tril, reg)
+        return self.segment_distribution_from(basis, loc, scale_tril, reg, reg_scope)
 
     def segment_basis(
         self,
@@ -564,12 +580,14 @@ class ProDMP(nn.Module):
                             self._segment_block_index(h.device))
 
     def segment_distribution_from(
-        self, basis: SegmentBasis, loc: torch.Tensor, scale_tril: torch.Tensor, reg: float = 1e-4
+        self, basis: SegmentBasis, loc: torch.Tensor, scale_tril: torch.Tensor, reg: float = 1e-4,
+        reg_scope: str = "each",
     ) -> MultivariateNormal:
         """:meth:`segment_distribution` from a precomputed :meth:`segment_basis`."""
         self._check_linear()
         if self.validate_args:
             self._check_gaussian(loc, scale_tril, reg)
+            self._check_reg_scope(reg_scope)
         start, end = basis.boundary_slices()
         h = basis.lmap.basis
         values = basis.lmap.apply(loc)  # [*, R, D]
@@ -590,7 +608,7 @@ class ProDMP(nn.Module):
         )
         cov = blocks.flatten(-3, -1)[..., basis.block_index]
         cov = cov.unflatten(-1, (2 * num_dof, 2 * num_dof))
-        return self._gaussian(self.flatten_dof_major(mean), cov, reg)
+        return self._gaussian(self.flatten_dof_major(mean), cov, reg, reg_scope)
 
     def _segment_block_index(self, device: torch.device) -> torch.Tensor:
         """Flat index taking the four ``[D, D]`` time blocks to the DoF-major ``[2D, 2D]`` layout."""
@@ -600,14 +618,17 @@ class ProDMP(nn.Module):
         block = 2 * time[:, None] + time[None, :]
         return (block * d * d + dof[:, None] * d + dof[None, :]).flatten()
 
-    def _gaussian(self, mean: torch.Tensor, cov: torch.Tensor, reg: float) -> MultivariateNormal:
+    def _gaussian(self, mean: torch.Tensor, cov: torch.Tensor, reg: float, reg_scope: str = "each"
+                  ) -> MultivariateNormal:
         """MultivariateNormal with ``reg * max(max(diag), 1e-12)`` (detached) added to the
-        covariance diagonal. The floor gives a Gaussian to segments the parameters cannot move
-        (times before the delay, where the covariance is 0); their likelihood then does not
-        depend on the parameters, so their ratio is 1."""
+        covariance diagonal, the maximum over each covariance's own diagonal or, for
+        ``reg_scope="batch"``, over every diagonal entry of the batch. The floor gives a Gaussian
+        to segments the parameters cannot move (times before the delay, where the covariance is
+        0); their likelihood then does not depend on the parameters, so their ratio is 1."""
         if reg > 0:
             diag = cov.diagonal(dim1=-2, dim2=-1)
-            diag.add_(reg * diag.detach().amax(-1, keepdim=True).clamp_min(DEGENERATE_VARIANCE))
+            largest = diag.detach().amax() if reg_scope == "batch" else diag.detach().amax(-1, keepdim=True)
+            diag.add_(reg * largest.clamp_min(DEGENERATE_VARIANCE))
         chol, info = torch.linalg.cholesky_ex(cov)
         if self.validate_args and bool((info > 0).any()):
             raise ValueError(
