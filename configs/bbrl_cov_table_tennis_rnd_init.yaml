@@ -28,7 +28,8 @@ policy:
   hidden: [256]
   activation: tanh
   init: orthogonal
-  init_std: 1.0
+  # the official start: softplus diagonal 0.99, plus min_std
+  init_std: 0.99001
   min_std: 1.0e-5
   lr: 3.0e-4
   weight_decay: 1.0e-5

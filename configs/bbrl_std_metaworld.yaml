@@ -23,6 +23,8 @@ policy:
   activation: relu
   init: orthogonal
   diagonal_cov: true
+  # the official start: softplus diagonal 0.99, plus min_std
+  init_std: 0.99001
   min_std: 1.0e-5
   lr: 3.0e-4
   epochs: 100

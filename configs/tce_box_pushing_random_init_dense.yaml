@@ -19,7 +19,8 @@ policy:
   hidden: [128, 128]
   activation: leaky_relu
   init: orthogonal
-  init_std: 1.0
+  # the official start: softplus diagonal 0.99, plus min_std
+  init_std: 0.9901
   min_std: 1.0e-4
   lr: 3.0e-4
   weight_decay: 5.0e-5

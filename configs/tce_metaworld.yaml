@@ -20,6 +20,8 @@ policy:
   hidden: [128, 128]
   activation: relu
   init: orthogonal
+  # the official start: softplus diagonal 0.99, plus min_std
+  init_std: 0.99001
   min_std: 1.0e-5
   lr: 3.0e-4
   epochs: 50

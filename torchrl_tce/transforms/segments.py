@@ -18,8 +18,9 @@ class SegmentSampler(Transform):
     the desired state at ``t_k = init_time + (k + 1) dt``, the state reached after step ``k``.
     Boundaries are action indices ``b_0 < b_1 < ... < b_K`` in ``[0, T - 1]``; segment ``j`` is
     the pair ``(b_j, b_{j+1})`` and covers the steps ``b_j + 1 .. b_{j+1}``. Steps up to ``b_0``
-    belong to no segment (the reference convention; see
-    :class:`~torchrl_tce.value.SegmentAdvantage` for episodes that end that early).
+    belong to no segment (the original leaves out the steps before ``b_0``, its window being one
+    step earlier: ``docs/design.md`` §4; see :class:`~torchrl_tce.value.SegmentAdvantage` for
+    episodes that end that early).
 
     Modes:
         - ``"fixed"`` (the reference scheme): stride ``I = T // num_boundaries``, remainder
