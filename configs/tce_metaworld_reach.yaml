@@ -1,8 +1,11 @@
 # Fast default: TCE on Meta-World reach-v3, sized for a 2-core CPU (about 5 min).
-# Reference Meta-World hyperparameters (docs/design.md §8, configs/tce_metaworld.yaml) except for a
-# 20x / 10x wider trust region (eps_mean 0.1, eps_cov 0.005) and an initial std of 0.3: the
-# reference bounds need far more than the ~100 iterations of this budget (with them, 1M steps
-# gave a deterministic success of 0.42; docs/results/README.md).
+# The reference Meta-World ProDMP, segments, learning rates, epochs and episodes per iteration
+# (docs/design.md §8, configs/tce_metaworld.yaml), with these differences: a 20x / 10x wider
+# trust region (eps_mean 0.1, eps_cov 0.005) and an initial std of 0.3 (the reference bounds
+# need far more than the ~100 iterations of this budget: with them, 1M steps gave a
+# deterministic success of 0.42; docs/results/README.md); the schema's default networks (tanh,
+# PyTorch's default init) instead of ReLU with orthogonal init; no entropy schedule; and the
+# learning rates decaying to 1% over this run's 100 iterations instead of the official 7600.
 experiment: tce_metaworld_reach
 seed: 0
 env:

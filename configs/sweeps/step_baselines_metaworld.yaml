@@ -1,7 +1,9 @@
 # The step-based baselines against TCE on Meta-World reach-v3 and push-v3: PPO, TRPL, gSDE, SAC
-# and PINK, and TCE itself (configs/tce_metaworld_reach.yaml), seeds 0-2, at TCE's default
-# budget (800k env steps). 36 runs, 15-60 min each at 2 CPU cores per run; the sweep skips
-# finished runs and resumes killed ones, so it can be spread over several sessions or machines.
+# and PINK, and TCE itself (its fast default, configs/tce_metaworld_reach.yaml, not the official
+# Meta-World config), seeds 0-2, at TCE's default budget (800k env steps). 36 runs at 2 CPU
+# cores per run, about 23 h on a 2-core machine: TCE 10-30 min, PPO / TRPL / gSDE about 20 min,
+# SAC / PINK about 70 min per run. The sweep skips finished runs and resumes killed ones, so it
+# can be spread over several sessions or machines.
 # Its folder lies in docs/results so that finished runs are committed with the project: each
 # run's config.yaml, history.csv, final_eval.json and analysis.json are tracked, its checkpoint,
 # log and per-run figures are git-ignored (a run unfinished on a machine that goes away starts
