@@ -5,7 +5,9 @@ Prints env steps per second for:
 * ``env.step`` with random actions (resetting every 100 steps, reset cost included),
 * baseline: bare ``mj_step(model, data, nstep=10)`` with the same actions and the bias
   compensation computed once per env step (no rewards, no observation, no checks),
-* the bare per-substep bias-compensation loop (``mj_step2`` / ``mj_step1``) the env runs.
+* the bare per-substep bias-compensation loop (``mj_step2`` / ``mj_step1``) the env runs,
+* a random-init reset (the inverse kinematics that places the arm above the box), in ms and
+  against the 100 env steps of one episode.
 
 All three replay the same random actions from the same start state, resetting every 100 steps.
 
@@ -78,16 +80,25 @@ def main(steps: int = 2000) -> None:
             if i % 100 == 99:
                 restart()
 
+    random_init_env = BoxPushingEnv(reward_type="dense", random_init=True)
+
+    def random_init_resets(n: int) -> None:
+        for i in range(n):
+            random_init_env.reset(seed=i)
+
     env_rate = _rate(env_steps, steps)
     bare_rate = _rate(bare_steps, steps)
     loop_rate = _rate(bare_substep_loop, steps)
     env_rate = max(env_rate, _rate(env_steps, steps))  # interleaved second pass
     bare_rate = max(bare_rate, _rate(bare_steps, steps))
+    reset_rate = _rate(random_init_resets, 50)
     print(f"env.step (random actions, resets)   : {env_rate:9.0f} steps/s")
     print(f"bare mj_step nstep=10 (baseline)    : {bare_rate:9.0f} steps/s")
     print(f"bare step2/step1 substep loop       : {loop_rate:9.0f} steps/s")
     print(f"env / baseline                      : {env_rate / bare_rate:9.2f}")
     print(f"substep loop / baseline             : {loop_rate / bare_rate:9.2f}")
+    print(f"random-init reset (IK)              : {1e3 / reset_rate:9.1f} ms")
+    print(f"reset / 100 env.step                : {env_rate / (100 * reset_rate):9.2f}")
 
 
 if __name__ == "__main__":

@@ -55,8 +55,11 @@ class IKResult:
 
 def quaternion_error(current: np.ndarray, desired: np.ndarray) -> np.ndarray:
     """Orientation error (3) between unit quaternions ``(w, x, y, z)`` (Siciliano eq. 3.91)."""
-    v_c, v_d = current[1:], desired[1:]
-    return current[0] * v_d - desired[0] * v_c - np.cross(v_d, v_c)
+    w_c, x_c, y_c, z_c = current
+    w_d, x_d, y_d, z_d = desired
+    # v_d x v_c written out: np.cross costs more than the rest of an IK iteration
+    cross = np.array([y_d * z_c - z_d * y_c, z_d * x_c - x_d * z_c, x_d * y_c - y_d * x_c])
+    return w_c * desired[1:] - w_d * current[1:] - cross
 
 
 def solve_tcp_ik(
@@ -92,8 +95,9 @@ def solve_tcp_ik(
             f"and {quat_target.shape}"
         )
     body = model.body(body_name).id
-    jacp = np.zeros((3, model.nv))
-    jacr = np.zeros((3, model.nv))
+    jac = np.zeros((6, model.nv))  # rows: translation, rotation
+    ridge = REGULARISATION * np.eye(6)
+    upper, lower = JOINT_POS_MAX - LIMIT_MARGIN, JOINT_POS_MIN + LIMIT_MARGIN
     q = np.array(q_start, dtype=np.float64)
     qd = np.zeros(7)
     dt = 1e-3
@@ -102,14 +106,17 @@ def solve_tcp_ik(
     iterations = 0
     while True:
         q_previous = q
-        q = np.clip(q + dt * qd, JOINT_POS_MIN, JOINT_POS_MAX)
+        # np.minimum / np.maximum: np.clip's dispatch costs more than these small arrays
+        q = np.minimum(np.maximum(q + dt * qd, JOINT_POS_MIN), JOINT_POS_MAX)
         data.qpos[:7] = q
-        mujoco.mj_forward(model, data)
+        # the body pose and its Jacobian need the kinematics only, not the whole forward pass
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
         pos, quat = data.xpos[body].copy(), data.xquat[body].copy()
         if np.linalg.norm(quat - quat_target) > np.linalg.norm(quat + quat_target):
             quat = -quat
-        pos_err = np.clip(pos_target - pos, -0.1, 0.1)
-        rot_err = np.clip(quaternion_error(quat, quat_target), -0.5, 0.5)
+        pos_err = np.minimum(np.maximum(pos_target - pos, -0.1), 0.1)
+        rot_err = np.minimum(np.maximum(quaternion_error(quat, quat_target), -0.5), 0.5)
         err_sq = float(np.sum(pos_err**2) + np.sum((quat - quat_target) ** 2))
         if err_sq > best:  # overshoot: retry from the previous iterate with a shorter step
             q = q_previous
@@ -119,16 +126,16 @@ def solve_tcp_ik(
         if err_sq < tolerance or iterations > max_iterations:
             break
         best = err_sq
-        mujoco.mj_jacBody(model, data, jacp, jacr, body)
-        jac = np.vstack([jacp[:, :7], jacr[:, :7]])
+        mujoco.mj_jacBody(model, data, jac[:3], jac[3:], body)
+        jac_arm = jac[:, :7].copy()  # contiguous, as the products expect
         qd_null = NULL_GAINS * (HOME_POSTURE - q)
-        high = q > JOINT_POS_MAX - LIMIT_MARGIN
-        low = q < JOINT_POS_MIN + LIMIT_MARGIN
-        qd_null[high] += LIMIT_GAIN * (JOINT_POS_MAX - LIMIT_MARGIN - q)[high]
-        qd_null[low] += LIMIT_GAIN * (JOINT_POS_MIN + LIMIT_MARGIN - q)[low]
-        gram = jac @ jac.T + REGULARISATION * np.eye(6)
+        high = q > upper
+        low = q < lower
+        qd_null[high] += LIMIT_GAIN * (upper - q)[high]
+        qd_null[low] += LIMIT_GAIN * (lower - q)[low]
+        gram = jac_arm @ jac_arm.T + ridge
         task = np.concatenate([pos_err, rot_err])
-        qd = jac.T @ np.linalg.solve(gram, TASK_GAINS * task - jac @ qd_null) + qd_null
+        qd = jac_arm.T @ np.linalg.solve(gram, TASK_GAINS * task - jac_arm @ qd_null) + qd_null
         iterations += 1
     data.qpos[:7] = q
     mujoco.mj_forward(model, data)
