@@ -11,11 +11,11 @@ import numpy as np
 __all__ = ["MujocoTaskEnv"]
 
 RENDER_MODES = ["human", "rgb_array", "depth_array"]
-_INSTABILITY_WARNINGS = [
+_BADQACC, _BADQPOS, _BADQVEL = (
     int(mujoco.mjtWarning.mjWARN_BADQACC),
     int(mujoco.mjtWarning.mjWARN_BADQPOS),
     int(mujoco.mjtWarning.mjWARN_BADQVEL),
-]
+)
 
 
 class MujocoTaskEnv(gym.Env):
@@ -51,7 +51,8 @@ class MujocoTaskEnv(gym.Env):
 
     def _warning_count(self) -> int:
         """MuJoCo's bad-acceleration/position/velocity warnings so far (a rise: unstable)."""
-        return int(self.data.warning.number[_INSTABILITY_WARNINGS].sum())
+        number = self.data.warning.number  # read twice per step: scalar reads, no fancy index
+        return int(number[_BADQACC] + number[_BADQPOS] + number[_BADQVEL])
 
     @staticmethod
     def _desired_state(des_pos, des_vel, num_dof: int) -> tuple[np.ndarray, np.ndarray]:

@@ -235,16 +235,17 @@ class BoxPushingEnv(MujocoTaskEnv):
         return arr
 
     def _task_state(self, torque: np.ndarray) -> BoxPushingState:
+        """The reward inputs as views of ``data``: valid until the next simulation step."""
         d = self.data
         return BoxPushingState(
-            qpos=d.qpos[:NUM_DOF].copy(),
-            qvel=d.qvel[:NUM_DOF].copy(),
-            box_pos=d.xpos[self._box_body].copy(),
-            box_quat=d.xquat[self._box_body].copy(),
-            target_pos=d.mocap_pos[self._target_mocap].copy(),
-            target_quat=d.mocap_quat[self._target_mocap].copy(),
-            rod_tip_pos=self.rod_tip_pos,
-            rod_quat=self.rod_quat,
+            qpos=d.qpos[:NUM_DOF],
+            qvel=d.qvel[:NUM_DOF],
+            box_pos=d.xpos[self._box_body],
+            box_quat=d.xquat[self._box_body],
+            target_pos=d.mocap_pos[self._target_mocap],
+            target_quat=d.mocap_quat[self._target_mocap],
+            rod_tip_pos=d.site_xpos[self._tip_site],
+            rod_quat=d.xquat[self._rod_body],
             torque=torque,
         )
 
@@ -327,12 +328,13 @@ class BoxPushingEnv(MujocoTaskEnv):
             info = self._info(invalid=True)
             return self._get_obs(), UNSTABLE_REWARD, True, truncated, info
 
-        torque = ACTION_SCALE * np.clip(action, -1.0, 1.0)
+        # np.minimum / np.maximum rather than np.clip: same values, less dispatch per step
+        torque = ACTION_SCALE * np.minimum(np.maximum(action, -1.0), 1.0)
         model, d = self.model, self.data
         # The bias compensation is held for the whole step: MuJoCo computed it at the start of
         # the previous substep (or in reset's mj_forward).
-        np.clip(torque + d.qfrc_bias[:NUM_DOF], -self.torque_limits, self.torque_limits,
-                out=d.ctrl)
+        limits = self.torque_limits
+        np.minimum(np.maximum(torque + d.qfrc_bias[:NUM_DOF], -limits), limits, out=d.ctrl)
         warnings_before = self._warning_count()
         mujoco.mj_step(model, d, nstep=self.frame_skip)
         unstable = self._warning_count() > warnings_before or not (
