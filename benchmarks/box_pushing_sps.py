@@ -9,7 +9,8 @@ Prints env steps per second for:
 * a random-init reset (the inverse kinematics that places the arm above the box), in ms and
   against the 100 env steps of one episode.
 
-All three replay the same random actions from the same start state, resetting every 100 steps.
+The first three replay the same random actions from the same start state, resetting every 100
+steps.
 
 Run: ``OMP_NUM_THREADS=1 python benchmarks/box_pushing_sps.py``
 """

@@ -127,7 +127,7 @@ def solve_tcp_ik(
             break
         best = err_sq
         mujoco.mj_jacBody(model, data, jac[:3], jac[3:], body)
-        jac_arm = jac[:, :7].copy()  # contiguous, as the products expect
+        jac_arm = jac[:, :7].copy()  # contiguous like the stacked array it replaces: same products
         qd_null = NULL_GAINS * (HOME_POSTURE - q)
         high = q > upper
         low = q < lower
