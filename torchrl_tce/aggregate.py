@@ -5,7 +5,8 @@ stratified bootstrap 95% interval, and one that resamples the tasks too (``aggre
 ``aggregate.csv``), IQM learning curves with interval bands (``iqm_curves.png``) and
 performance profiles (``performance_profiles.png``);
 per task, each method's final success and training time (``per_task.md``) and its learning
-curves over env steps and over training time (``curves_<task>.png``).
+curves over env steps and over training time (``curves_<task>.png``); ``smoothness.md`` when
+the runs have ``analysis.json``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Train TCE (or BBRL, SAC over MP parameters: ``algorithm`` in the config) from a YAML config: ``python -m torchrl_tce.train --config configs/X.yaml [key=value ...]``.
+"""Train TCE or any other algorithm of this library (the config's ``algorithm``: episodic or step-based) from a YAML config: ``python -m torchrl_tce.train --config configs/X.yaml [key=value ...]``.
 
 Overrides use dotted keys, e.g. ``train.total_env_steps=200000 env.num_workers=4 seed=3``;
 ``resume=true`` continues the run found in ``log.out_dir``.

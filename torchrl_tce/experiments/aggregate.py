@@ -75,7 +75,8 @@ def _fmt(interval: Interval) -> str:
 def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, num_resamples: int = 2000,
                     seed: int = 0) -> Path:
     """Writes ``aggregate.csv``, ``aggregate.md``, ``iqm_curves.png``,
-    ``performance_profiles.png``, ``per_task.md`` and one ``curves_<task>.png`` per task to
+    ``performance_profiles.png``, ``per_task.md``, one ``curves_<task>.png`` per task and, when
+    the runs have ``analysis.json``, ``smoothness.md`` to
     ``out_dir`` (default: the sweep's folder); returns the Markdown table's path."""
     from matplotlib.figure import Figure
     from matplotlib.ticker import EngFormatter

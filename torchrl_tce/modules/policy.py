@@ -88,7 +88,8 @@ class GaussianMPPolicyNet(nn.Module):
         min_std: lower bound of the diagonal of the Cholesky factor.
         init: ``"default"`` (PyTorch's Linear init for the hidden layers, the mean head
             ``U(-1e-3, 1e-3)``) or ``"orthogonal"`` (gain ``sqrt(2)`` on the hidden layers,
-            ``0.01`` on the mean head); biases start at zero, the covariance at ``init_std``.
+            ``0.01`` on the mean head, zero biases); the mean head's bias starts at zero in both,
+            the covariance at ``init_std``.
 
     Example:
         >>> net = GaussianMPPolicyNet(context_dim=7, num_params=63)

@@ -83,8 +83,8 @@ class PolicyConfig:
     epochs: int = 50
     minibatches: int = 1
     # weights at the start: "default" (PyTorch's Linear init; the mean head U(-1e-3, 1e-3)) or
-    # "orthogonal" (gain sqrt(2) on the hidden layers, 0.01 on the mean head); zero biases in
-    # both. The covariance always starts at init_std (softplus diagonal + min_std).
+    # "orthogonal" (gain sqrt(2) on the hidden layers, 0.01 on the mean head, zero biases); "default" zeroes
+    # only the mean head's bias. The covariance always starts at init_std (softplus diagonal + min_std).
     init: str = "default"
 
 

@@ -39,6 +39,7 @@ class TCETrainer(Trainer):
 
     Outputs under ``cfg.log.out_dir``: ``checkpoint.pt`` (atomic, every
     ``checkpoint_every_iters`` iterations and at the end), ``history.csv``, ``config.yaml``,
+    ``final_eval.json``,
     ``learning_curve.png`` and the TorchRL logger's files under ``logs/``. With
     ``cfg.resume`` an existing checkpoint in ``out_dir`` is continued.
 
