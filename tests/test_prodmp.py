@@ -163,17 +163,25 @@ def test_velocity_matches_finite_difference_on_fine_grid():
 
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_linear_in_parameters(name):
+    """The public trajectory is affine in the parameters, and the dense map's columns are its
+    differences along each parameter (finite differences, exact for an affine map)."""
     mp = make(CONFIGS[name])
     p1, init_time, init_pos, init_vel = random_problem(mp, seed=1)
     p2, *_ = random_problem(mp, seed=2)
     times = mp.control_times(init_time, 50)
-    lmap = mp.linear_map(times, init_time, init_pos, init_vel)
-    zero = lmap.apply(torch.zeros_like(p1))
-    combo = lmap.apply(2.0 * p1 - 0.5 * p2) - zero
-    torch.testing.assert_close(combo, 2.0 * (lmap.apply(p1) - zero) - 0.5 * (lmap.apply(p2) - zero))
-    dense, offset = lmap.dense()
-    flat = (dense @ p1[..., None]).squeeze(-1) + offset
-    torch.testing.assert_close(flat, ProDMP.flatten_dof_major(lmap.apply(p1)))
+
+    def positions(params):
+        return mp.trajectory(params, init_time, init_pos, init_vel, times)[0]
+
+    zero = positions(torch.zeros_like(p1))
+    torch.testing.assert_close(positions(2.0 * p1 - 0.5 * p2) - zero,
+                               2.0 * (positions(p1) - zero) - 0.5 * (positions(p2) - zero))
+    assert float((positions(p1) - zero).abs().max()) > 1e-2  # the parameters move the trajectory
+    dense, offset = mp.linear_map(times, init_time, init_pos, init_vel).dense()
+    torch.testing.assert_close(offset, ProDMP.flatten_dof_major(zero))
+    columns = torch.stack([ProDMP.flatten_dof_major(positions(unit.expand_as(p1))) - offset
+                           for unit in torch.eye(mp.num_params, dtype=F64)], dim=-1)
+    torch.testing.assert_close(dense, columns, rtol=1e-9, atol=1e-9)
 
 
 def test_converges_to_goal_with_zero_weights():
@@ -276,14 +284,15 @@ def test_differentiable_wrt_params_boundary_and_times():
     mp = make(dict(num_dof=2, num_basis=3, tau=1.0, alpha=10.0, dt=0.01))
     params, init_time, init_pos, init_vel = random_problem(mp, batch=(2,))
     times = mp.control_times(init_time, 40)[:, 4::8].contiguous()
-    inputs = tuple(x.clone().requires_grad_(True) for x in (params, init_pos, init_vel))
-    assert torch.autograd.gradcheck(
-        lambda p, y0, dy0: mp.trajectory(p, init_time, y0, dy0, times), inputs)
+    inputs = tuple(x.clone().requires_grad_(True) for x in (params, init_time, init_pos, init_vel, times))
+    assert torch.autograd.gradcheck(lambda p, t0, y0, dy0, t: mp.trajectory(p, t0, y0, dy0, t), inputs)
     loc = params.clone().requires_grad_(True)
     tril = _random_scale_tril(mp.num_params).requires_grad_(True)
     seg = times[:, :4].unflatten(-1, (2, 2))
     with torch.no_grad():
         value = mp.segment_distribution(seg, loc, tril, init_time, init_pos, init_vel).sample()
+    # log-densities of about -3e3 whose derivatives reach 5e3: atol 1e-2 is 2e-6 of them, and
+    # central differences in float64 are good to about 1e-3 here at best (at eps 1e-4)
     assert torch.autograd.gradcheck(
         lambda m, L: mp.segment_distribution(seg, m, L, init_time, init_pos, init_vel, reg=0.0)
         .log_prob(value),

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+from tests.rendering import require_gl_backend
 from torchrl_tce.render import write_video
 from torchrl_tce.trainers import load_config, make_trainer
 
@@ -20,16 +20,13 @@ TINY = {
 }
 
 
-def render(run_dir, out) -> subprocess.CompletedProcess | None:
-    """The render CLI in a fresh interpreter per GL backend (MUJOCO_GL is read at import)."""
-    for backend in ("egl", "osmesa"):
-        env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        proc = subprocess.run([sys.executable, "-m", "torchrl_tce.render", str(run_dir), "--episodes", "2",
-                               "--width", "64", "--height", "48", "--out", str(out)],
-                              env=env, capture_output=True, text=True, timeout=300)
-        if proc.returncode == 0:
-            return proc
-    return None
+def render(run_dir, out) -> None:
+    """The render CLI in a fresh interpreter with a working GL backend; it must succeed."""
+    env = require_gl_backend()
+    proc = subprocess.run([sys.executable, "-m", "torchrl_tce.render", str(run_dir), "--episodes", "2",
+                           "--width", "64", "--height", "48", "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
 
 
 @pytest.mark.parametrize("algorithm", ["tce", "ppo"])
@@ -42,8 +39,7 @@ def test_render_writes_frames_that_show_the_motion(tmp_path, algorithm):
                              f"log.out_dir={run_dir}", "log.logger=none", "log.progress_bar=false"])
     make_trainer(cfg).train()
     out = tmp_path / f"{algorithm}.gif"
-    if render(run_dir, out) is None:
-        pytest.skip("no offscreen GL backend could be loaded")
+    render(run_dir, out)
     frames = np.asarray(imageio.mimread(out))
     assert frames.shape == (2 * 101, 48, 64, 3)  # per episode: the reset and 100 control steps
     assert frames[0].std() > 10.0  # not blank
@@ -69,13 +65,9 @@ def test_training_logs_evaluation_videos(tmp_path):
             "train.total_env_steps=400", "eval.every_iters=1", "eval.episodes=1", "eval.final_episodes=0",
             "env.num_workers=0", "log.video_every_iters=2", "log.video_size=[48,32]",
             f"log.out_dir={tmp_path}", "log.progress_bar=false"]
-    for backend in ("egl", "osmesa"):
-        env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        proc = subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True, timeout=300)
-        if proc.returncode == 0:
-            break
-    else:
-        pytest.skip("no offscreen GL backend could be loaded")
+    proc = subprocess.run([sys.executable, *args], env=require_gl_backend(), capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     gif = np.asarray(imageio.mimread(tmp_path / "videos" / "eval_400.gif"))
     assert gif.shape == (101, 32, 48, 3) and gif[0].std() > 10
     logged = torch.load(next((tmp_path / "logs").rglob("eval_video_400.*")))

@@ -121,7 +121,8 @@ def test_trpl_loss_against_hand_computation_inside_the_trust_region(tmp_path):
 
 @pytest.mark.parametrize("name", ["kl", "w2", "frobenius"])
 def test_trpl_projected_steps_satisfy_the_bounds(tmp_path, name):
-    eps_mean, eps_cov = 0.02, 0.005
+    # the perturbation below moves the Frobenius covariance part by about 0.003
+    eps_mean, eps_cov = 0.02, (0.001 if name == "frobenius" else 0.005)
     cfg = config("trpl", tmp_path, f"projection.name={name}", f"projection.eps_mean={eps_mean}",
                  f"projection.eps_cov={eps_cov}")
     env = make_step_training_env(cfg.env.name, seed=0, **dict(cfg.env.task_kwargs))
@@ -132,22 +133,35 @@ def test_trpl_projected_steps_satisfy_the_bounds(tmp_path, name):
             p.add_(0.5 * torch.randn_like(p))
         loc, scale, proj = parts.loss.projected_policy(td)
     old_loc, old_scale = td["loc"].double(), td["scale"].double()
-    p_loc, p_scale = proj.loc.double(), proj.scale_tril.double()
-    if name == "kl":  # the mean part in the old covariance, the covariance part of the KL
-        mean_part = 0.5 * (((p_loc - old_loc) / old_scale) ** 2).sum(-1)
-        ratio = (p_scale / old_scale) ** 2
-        cov_part = 0.5 * (ratio - 1 - ratio.log()).sum(-1)
-    elif name == "w2":  # W2 of diagonal Gaussians, precision-scaled (the default)
-        mean_part = (((p_loc - old_loc) / old_scale) ** 2).sum(-1)
-        cov_part = (((p_scale - old_scale) / old_scale) ** 2).sum(-1)
-    else:  # Frobenius: the mean in the old covariance's metric, the covariances' difference
-        mean_part = (((p_loc - old_loc) / old_scale) ** 2).sum(-1)
-        cov_part = (p_scale**2 - old_scale**2).pow(2).sum(-1)
+
+    def parts_of(new_loc, new_scale):
+        if name == "kl":  # the mean part in the old covariance, the covariance part of the KL
+            ratio = (new_scale / old_scale) ** 2
+            return (0.5 * (((new_loc - old_loc) / old_scale) ** 2).sum(-1),
+                    0.5 * (ratio - 1 - ratio.log()).sum(-1))
+        if name == "w2":  # W2 of diagonal Gaussians, precision-scaled (the default)
+            return ((((new_loc - old_loc) / old_scale) ** 2).sum(-1),
+                    (((new_scale - old_scale) / old_scale) ** 2).sum(-1))
+        # Frobenius: the mean in the old covariance's metric, the covariances' difference
+        return ((((new_loc - old_loc) / old_scale) ** 2).sum(-1),
+                (new_scale**2 - old_scale**2).pow(2).sum(-1))
+
+    mean_part, cov_part = parts_of(proj.loc.double(), proj.scale_tril.double())
+    raw_mean, raw_cov = parts_of(loc.double(), scale.double())
     moved = ((loc - td["loc"]).abs() > 1e-3).any(-1)
     assert bool(moved.all())
     assert float(mean_part.max()) <= eps_mean * (1 + 1e-3)
     assert float(cov_part.max()) <= eps_cov * (1 + 1e-3)
-    assert float(mean_part.max()) > 0.5 * eps_mean  # projected onto the boundary, not beyond it
+    # steps outside a bound land on it, not inside it; steps inside it are kept
+    outside_mean, outside_cov = raw_mean > eps_mean * 1.01, raw_cov > eps_cov * 1.01
+    assert int(outside_mean.sum()) > 10 and int(outside_cov.sum()) > 10
+    torch.testing.assert_close(mean_part[outside_mean], torch.full_like(mean_part[outside_mean], eps_mean),
+                               rtol=1e-2, atol=0)
+    torch.testing.assert_close(cov_part[outside_cov], torch.full_like(cov_part[outside_cov], eps_cov),
+                               rtol=1e-2, atol=0)
+    inside = ~outside_mean & ~outside_cov & (raw_mean < eps_mean) & (raw_cov < eps_cov)
+    torch.testing.assert_close(proj.loc[inside], loc[inside])
+    torch.testing.assert_close(proj.scale_tril[inside], scale[inside])
 
 
 def test_trpl_needs_a_diagonal_projection(tmp_path):

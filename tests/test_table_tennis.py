@@ -119,29 +119,43 @@ def test_replays_match_the_original(original) -> None:
     assert (exact, hits, link_contacts) == (12, 3, 5)
 
 
-def test_serve_check_agrees_with_the_simulated_flight() -> None:
-    """Valid serves land on the robot's half of the table; the check's rejections do not."""
-    env = TableTennisEnv()
+def _simulated_landing(env: TableTennisEnv, state: np.ndarray) -> np.ndarray | None:
+    """Where the served ball first touches the table (None: it never does)."""
     m, d = env.model, env.data
+    mujoco.mj_resetData(m, d)
+    d.qpos[:7] = [1.5, 0, 0, 0, 0, 0, 0]  # arm swung out of the way
+    d.qpos[7:10], d.qvel[7:10] = state[:3], state[3:]
+    mujoco.mj_forward(m, d)
+    table, ball = m.geom("table_tennis_table").id, m.geom("ball").id
+    for _ in range(1500):
+        mujoco.mj_step(m, d)
+        if any({int(c.geom1), int(c.geom2)} == {table, ball} for c in d.contact[: d.ncon]):
+            return d.xpos[m.body("ball").id].copy()
+    return None
+
+
+def test_serve_check_agrees_with_the_simulated_flight() -> None:
+    """Valid serves land on the robot's half of the table. The check's lateral band (+-0.6 m, the
+    original's) is narrower than the table (+-0.7625 m): the rejected serves of the sample start
+    outside it and land outside it. A serve into the net is rejected and does not reach the
+    robot's half."""
+    env = TableTennisEnv()
+
+    def on_robot_half(landing):
+        return landing is not None and 0.0 < landing[0] < 1.37 and abs(landing[1]) < 0.7625
+
     rng = np.random.default_rng(0)
-    results = {True: [], False: []}
+    valid, rejected = [], []
     for _ in range(60):
         state = np.array([rng.uniform(-1.0, -0.2), rng.uniform(-0.65, 0.65), 1.75, 2.5, 0, 0.5])
-        mujoco.mj_resetData(m, d)
-        d.qpos[:7] = [1.5, 0, 0, 0, 0, 0, 0]  # arm swung out of the way
-        d.qpos[7:10], d.qvel[7:10] = state[:3], state[3:]
-        mujoco.mj_forward(m, d)
-        table, ball = m.geom("table_tennis_table").id, m.geom("ball").id
-        landing = None
-        for _ in range(1500):
-            mujoco.mj_step(m, d)
-            if any({int(c.geom1), int(c.geom2)} == {table, ball} for c in d.contact[: d.ncon]):
-                landing = d.xpos[m.body("ball").id].copy()
-                break
-        on_robot_half = landing is not None and 0.0 < landing[0] < 1.37 and abs(landing[1]) < 0.7625
-        results[serve_is_valid(state)].append(on_robot_half)
-    assert len(results[True]) > 10 and all(results[True])
-    assert len(results[False]) > 5
+        (valid if serve_is_valid(state) else rejected).append((state, _simulated_landing(env, state)))
+    assert len(valid) > 10 and all(on_robot_half(landing) for _, landing in valid)
+    assert len(rejected) > 5
+    for state, landing in rejected:
+        assert abs(state[1]) > 0.6 and landing is not None and abs(landing[1]) > 0.6, (state, landing)
+    into_net = np.array([-0.9, 0.0, 1.75, 1.0, 0.0, 0.0])
+    assert not serve_is_valid(into_net)
+    assert not on_robot_half(_simulated_landing(env, into_net))
 
 
 def test_invalid_steps_are_penalised_from_the_first_one_on() -> None:

@@ -275,8 +275,9 @@ def test_value_estimator_choices():
 
 @pytest.mark.parametrize("contextual_cov", [False, True])
 def test_projection_bounds_hold_after_updates(contextual_cov):
-    """Many aggressive steps on the objective: the projected policy stays in the trust region."""
-    _, net, loss, td = setup(contextual_cov, eps_mean=0.01, eps_cov=0.005)
+    """Many aggressive steps on the objective: the projected policy stays in the trust region, and
+    the loss's ratios are that projected policy's (a direct computation)."""
+    mp, net, loss, td = setup(contextual_cov, eps_mean=0.01, eps_cov=0.005)
     loss.value_estimator(td)
     opt = torch.optim.Adam(net.parameters(), lr=0.05)
     for _ in range(30):
@@ -292,7 +293,15 @@ def test_projection_bounds_hold_after_updates(contextual_cov):
     cov_kl = kl_cov(proj.scale_tril, td["scale_tril"])
     assert float(mean_kl.max()) <= 0.01 * (1 + 1e-3)
     assert float(cov_kl.max()) <= 0.005 * (1 + 1e-3)
-    assert float(out["ratio_max"]) < 10  # bounded policy change bounds the ratios
+    # the loss scores that projected policy: its ratios against the old one, computed directly
+    with torch.no_grad():
+        out = loss.actor_loss(td)
+    old_logp = direct_segment_log_prob(mp, td["loc"], td["scale_tril"], td, loss.segment_reg)
+    logp = direct_segment_log_prob(mp, proj.loc, proj.scale_tril, td, loss.segment_reg)
+    ratio = torch.exp(logp - old_logp)[td["segments", "valid"]]
+    assert float(ratio.max() - ratio.min()) > 0.05
+    torch.testing.assert_close(out["ratio_max"].double(), ratio.max(), rtol=2e-3, atol=1e-5)
+    torch.testing.assert_close(out["ratio_min"].double(), ratio.min(), rtol=2e-3, atol=1e-5)
 
 
 def test_shared_and_materialised_covariance_agree():

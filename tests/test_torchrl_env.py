@@ -107,6 +107,16 @@ class TestSpecs:
         with pytest.raises(ValueError, match="mode"):
             make_env("toy/point_mass", mode="episode")
 
+    def test_an_already_made_task_is_used_as_given(self):
+        task = PointMassTask()
+        env = make_env("toy/point_mass", task=task, full_context=True, seed=3)
+        td = env.reset()
+        assert env._tracking.env is task
+        reference = make_env("toy/point_mass", full_context=True, seed=3).reset()
+        torch.testing.assert_close(td["observation"], reference["observation"])
+        with pytest.raises(ValueError, match="task or task_kwargs"):
+            make_env("toy/point_mass", task=PointMassTask(), render_mode="rgb_array")
+
     def test_wrong_action_shape_is_a_clear_error(self):
         env = make_env("toy/point_mass")
         td = env.reset()

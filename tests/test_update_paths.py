@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch.distributions import MultivariateNormal, kl_divergence
 
 from tests.test_tce_loss import direct_segment_log_prob, setup
 from torchrl_tce.trainers import TCETrainer, load_config
@@ -66,24 +67,35 @@ def test_default_update_equals_the_reference_loop(tmp_path, dtype, variant):
 
 def test_actor_loss_matches_a_direct_computation():
     """The objective from dense per-segment Gaussians (float64) of the projected policy and the
-    stored old one, and the trust-region term of the projection."""
+    stored old one, and the trust-region term as KL(raw || projected) from torch.distributions;
+    the policy has moved out of the trust region, so the projection acts and the raw policy's
+    objective is told apart from the projected one's."""
     mp, net, loss, td = setup()
     loss.value_estimator(td)
     old_logp = direct_segment_log_prob(mp, td["loc"], td["scale_tril"][0], td, loss.segment_reg)
-    with torch.no_grad():  # a policy that moved away from the old one
+    with torch.no_grad():  # a policy that moved away from the old one, beyond the bounds
         for param in net.parameters():
-            param.add_(0.05 * torch.randn_like(param))
+            param.add_(0.2 * torch.randn_like(param))
     out = loss.actor_loss(td)
+    assert float(out["frac_mean_projected"]) > 0.5 and float(out["frac_cov_projected"]) == 1.0
     loc, scale = net(td["observation"])
     proj = loss.projection(loc, scale[0], td["loc"], td["scale_tril"][0], step=0)
-    logp = direct_segment_log_prob(mp, proj.loc.detach(), proj.scale_tril.detach(), td,
-                                   loss.segment_reg)
     valid, advantage = td["segments", "valid"], td["segments", "advantage"].double()
-    expected = -(torch.exp(logp - old_logp) * advantage)[valid].sum() / valid.sum()
+
+    def objective(new_loc, new_scale):
+        logp = direct_segment_log_prob(mp, new_loc.detach(), new_scale.detach(), td, loss.segment_reg)
+        return -(torch.exp(logp - old_logp) * advantage)[valid].sum() / valid.sum()
+
+    expected = objective(proj.loc, proj.scale_tril)
     assert abs(float(out["ratio_mean"]) - 1.0) > 1e-3  # the ratios are not trivial
     torch.testing.assert_close(out["loss_objective"].double(), expected, rtol=2e-3, atol=1e-4)
-    trust_region = loss.projection.trust_region_loss(loc, scale[0], proj.loc, proj.scale_tril)
-    torch.testing.assert_close(out["loss_trust_region"], trust_region)
+    unprojected = objective(loc, scale[0])
+    assert abs(float(unprojected - expected)) > 20 * (2e-3 * abs(float(expected)) + 1e-4)
+    raw = MultivariateNormal(loc.detach().double(), scale_tril=scale[0].detach().double())
+    projected = MultivariateNormal(proj.loc.double(), scale_tril=proj.scale_tril.double())
+    trust_region = loss.projection.trust_region_coef * kl_divergence(raw, projected).mean()
+    assert float(trust_region) > 1e-3
+    torch.testing.assert_close(out["loss_trust_region"].double(), trust_region, rtol=1e-4, atol=1e-7)
 
 
 def test_update_takes_every_thread_back_from_the_collector(tmp_path, monkeypatch):

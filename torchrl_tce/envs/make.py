@@ -234,6 +234,7 @@ def make_env(
     invalid_trajectory: str = "step_penalty",
     learned_timing: bool = False,
     full_context: bool = False,
+    task: gym.Env | None = None,
     **task_kwargs: Any,
 ) -> EnvBase:
     """Build a TorchRL env for a task, episodic (one trajectory per step) or step-based.
@@ -258,10 +259,13 @@ def make_env(
             ``timing_violation`` (see :class:`~torchrl_tce.envs.torchrl_env.EpisodicEnv`).
         full_context: episodic mode only: the ``observation`` (context) is the whole reset
             observation instead of the task's context entries (``task.context_mask``).
+        task: an already made task of ``name`` (e.g. wrapped to record frames) instead of
+            ``make_task(name, **task_kwargs)``.
         **task_kwargs: passed to the task constructor.
 
     Raises:
-        ValueError: for an unknown name (with close matches) or mode.
+        ValueError: for an unknown name (with close matches) or mode, or both ``task`` and
+            ``task_kwargs``.
 
     Example:
         >>> env = make_env("metaworld/reach-v3", seed=0)
@@ -275,11 +279,15 @@ def make_env(
         if not collect_event_rewards or invalid_trajectory != "step_penalty" or learned_timing or full_context:
             raise ValueError("collect_event_rewards, invalid_trajectory, learned_timing and full_context "
                              "apply to mode='episodic' only")
-        return make_step_env(name, device=device, seed=seed, **task_kwargs)
+        return make_step_env(name, device=device, seed=seed, task=task, **task_kwargs)
     if mode != "episodic":
         raise ValueError(f"mode must be 'episodic' or 'step', got {mode!r}")
+    if task is None:
+        task = make_task(name, **task_kwargs)
+    elif task_kwargs:
+        raise ValueError("give either task or task_kwargs, not both")
     tracking = TrajectoryTrackingEnv(
-        make_task(name, **task_kwargs), failure_penalty=failure_penalty,
+        task, failure_penalty=failure_penalty,
         collect_event_rewards=collect_event_rewards, invalid_trajectory=invalid_trajectory,
         full_context=full_context,
     )

@@ -323,11 +323,17 @@ def obs_normalization_rule(cfg: RunConfig) -> bool:
     return bool(cfg.step.normalize_obs)
 
 
-def episodic_env_kwargs(cfg: RunConfig) -> dict[str, Any]:
-    """The :func:`~torchrl_tce.envs.make_env` arguments of an episodic run's envs."""
+def episodic_env_options(cfg: RunConfig) -> dict[str, Any]:
+    """The :func:`~torchrl_tce.envs.make_env` arguments of an episodic run's envs that are not
+    the task's own (``env.task_kwargs``)."""
     return {"invalid_trajectory": invalid_trajectory_rule(cfg),
             "learned_timing": cfg.mp.learn_tau or cfg.mp.learn_delay,
-            "full_context": context_rule(cfg) == "full", **dict(cfg.env.task_kwargs)}
+            "full_context": context_rule(cfg) == "full"}
+
+
+def episodic_env_kwargs(cfg: RunConfig) -> dict[str, Any]:
+    """The :func:`~torchrl_tce.envs.make_env` arguments of an episodic run's envs."""
+    return {**episodic_env_options(cfg), **dict(cfg.env.task_kwargs)}
 
 
 class ConfigError(ValueError):

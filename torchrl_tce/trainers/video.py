@@ -10,8 +10,9 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_tce.envs import EpisodicEnv, TrajectoryTrackingEnv, make_task
+from torchrl_tce.envs import make_env, make_task
 from torchrl_tce.envs.recording import FrameRecorder
+from torchrl_tce.trainers.config import episodic_env_options
 from torchrl_tce.trainers.interaction import make_step_training_env
 
 __all__ = ["record_episodes", "write_video"]
@@ -19,7 +20,9 @@ __all__ = ["record_episodes", "write_video"]
 
 def record_episodes(trainer, episodes: int, seed: int, width: int, height: int,
                     stochastic: bool = False) -> tuple[list[np.ndarray], float]:
-    """Frames of ``episodes`` episodes of the trainer's policy, and the task's ``dt``."""
+    """Frames of ``episodes`` episodes of the trainer's policy, and the task's ``dt``; the env is
+    the one the run trains on (its context, invalid-trajectory rule and timing), made around a
+    recording copy of the task."""
     cfg = trainer.cfg
     kwargs = dict(cfg.env.task_kwargs)
     task = make_task(cfg.env.name, render_mode="rgb_array", width=width, height=height, **kwargs)
@@ -28,7 +31,7 @@ def record_episodes(trainer, episodes: int, seed: int, width: int, height: int,
         env = make_step_training_env(cfg.env.name, gsde_dims=trainer.interaction.gsde_dims, task=recorder)
         steps = trainer.interaction.horizon
     else:
-        env = EpisodicEnv(TrajectoryTrackingEnv(recorder))
+        env = make_env(cfg.env.name, task=recorder, **episodic_env_options(cfg))
         steps = 1
     env.set_seed(seed)
     recorder.frames.clear()  # seeding resets the task once before the episodes
