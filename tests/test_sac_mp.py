@@ -64,7 +64,12 @@ def test_trainer_by_algorithm_and_resume_keeps_the_buffer(tmp_path):
     assert (resumed.buffer[:] == saved_buffer).all()
     for key, value in saved_loss.items():
         torch.testing.assert_close(resumed.loss.state_dict()[key], value, msg=key)
-    assert resumed.actor_opt.state_dict()["state"].keys() == part.actor_opt.state_dict()["state"].keys()
+    for name in ("actor_opt", "qvalue_opt", "alpha_opt"):  # Adam's moments and step counts
+        saved, loaded = getattr(part, name).state_dict()["state"], getattr(resumed, name).state_dict()["state"]
+        assert saved.keys() == loaded.keys() and len(saved) > 0, name
+        for index, moments in saved.items():
+            for key, value in moments.items():
+                torch.testing.assert_close(loaded[index][key], value, rtol=0, atol=0, msg=f"{name} {key}")
     resumed.train()
     assert len(resumed.buffer) == 96 and (resumed.buffer[:64] == saved_buffer).all()
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3]
