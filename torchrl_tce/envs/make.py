@@ -196,6 +196,15 @@ class StepTaskEnv(GymWrapper):
         return super()._reset(tensordict, **kwargs)
 
 
+def _given_or_made_task(name: str, task: gym.Env | None, task_kwargs: dict[str, Any]) -> gym.Env:
+    """``task`` as given, or ``make_task(name, **task_kwargs)``: one of the two, not both."""
+    if task is None:
+        return make_task(name, **task_kwargs)
+    if task_kwargs:
+        raise ValueError("give either task or task_kwargs, not both")
+    return task
+
+
 def make_step_env(
     name: str, device: str | torch.device = "cpu", seed: int | None = None,
     task: gym.Env | None = None, **task_kwargs: Any
@@ -207,10 +216,7 @@ def make_step_env(
     (the tracked DoF's positions after the step). ``task``: an already made
     task of ``name`` (e.g. wrapped to record frames) instead of ``make_task(name, **task_kwargs)``.
     """
-    if task is None:
-        task = make_task(name, **task_kwargs)
-    elif task_kwargs:
-        raise ValueError("give either task or task_kwargs, not both")
+    task = _given_or_made_task(name, task, task_kwargs)
     env = StepTaskEnv(StepInfoWrapper(task), device=device)
     info_spec = Composite({key: Categorical(2, (), dtype=torch.bool) for key in STEP_INFO_FLAGS})
     info_spec["executed_pos"] = Unbounded((int(task.num_dof),), dtype=torch.float32)
@@ -282,10 +288,7 @@ def make_env(
         return make_step_env(name, device=device, seed=seed, task=task, **task_kwargs)
     if mode != "episodic":
         raise ValueError(f"mode must be 'episodic' or 'step', got {mode!r}")
-    if task is None:
-        task = make_task(name, **task_kwargs)
-    elif task_kwargs:
-        raise ValueError("give either task or task_kwargs, not both")
+    task = _given_or_made_task(name, task, task_kwargs)
     tracking = TrajectoryTrackingEnv(
         task, failure_penalty=failure_penalty,
         collect_event_rewards=collect_event_rewards, invalid_trajectory=invalid_trajectory,
