@@ -142,7 +142,9 @@ def trainer_for(tmp_path, *overrides, config=BBRL_POINT_MASS):
 @pytest.mark.parametrize("config", [BBRL_POINT_MASS, "configs/tce_point_mass.yaml"])
 def test_diagonal_variants_stay_diagonal_and_inside_the_bound(tmp_path, config):
     """BBRL std and TCE std: after updates the covariance is exactly diagonal, and each update
-    moved it by at most the covariance bound (the diagonal KL projection)."""
+    moved it by at most the covariance bound (the diagonal KL projection). BBRL's set_variance
+    writes the projected factor; TCE's network factor stays inside through the trust-region loss
+    (measured: 0.29-0.45 of the bound per update, seeds 0 and 1)."""
     trainer = trainer_for(tmp_path, "policy.diagonal_cov=true", "train.total_env_steps=4800",
                           "eval.every_iters=0", "eval.final_episodes=0", config=config)
     assert trainer.loss.projection.diagonal and trainer.policy_net.cov_raw.numel() == trainer.prodmp.num_params
@@ -160,9 +162,8 @@ def test_diagonal_variants_stay_diagonal_and_inside_the_bound(tmp_path, config):
     for before, after in zip(factors, factors[1:]):
         assert torch.count_nonzero(after - torch.diag_embed(after.diagonal())) == 0
         assert not torch.equal(before, after)
-        if trainer.cfg.algorithm == "bbrl":  # set_variance: the factor is the projected one
-            assert float(kl_cov(after.diagonal(), before.diagonal(), diagonal=True)) <= \
-                trainer.cfg.projection.eps_cov * 1.001
+        moved = float(kl_cov(after.diagonal(), before.diagonal(), diagonal=True))
+        assert 0.0 < moved <= trainer.cfg.projection.eps_cov * 1.001
 
 
 def test_diagonal_projection_rejects_a_full_policy():

@@ -160,6 +160,28 @@ def test_performance_profile_counts_scores_above_each_threshold():
     assert result.low[0] == result.high[0] == 1.0
 
 
+def test_performance_profile_intervals_are_the_exact_bootstrap_percentiles():
+    """The stratified bootstrap of the fractions above each threshold against its exact
+    distribution (27 x 27 equally likely resamples). These fractions are multiples of 1/6 and
+    the exact 2.5% and 97.5% points lie at least 0.7 percentage points (6 standard errors of
+    20000 resamples) inside a step of their distribution function, so the sampled percentiles
+    must equal the exact ones."""
+    scores = torch.tensor([[0.10, 0.55], [0.40, 0.95], [0.70, 0.20]], dtype=torch.float64)
+    thresholds = torch.tensor([0.15, 0.3, 0.5, 0.8], dtype=torch.float64)
+    runs, tasks = scores.shape
+    per_task = [list(itertools.product(range(runs), repeat=runs)) for _ in range(tasks)]
+    exact = []
+    for choice in itertools.product(*per_task):
+        sample = torch.stack([scores[list(rows), task] for task, rows in enumerate(choice)], dim=1)
+        exact.append([sum(float(s) > float(th) for s in sample.reshape(-1)) / 6 for th in thresholds])
+    low, high = torch.tensor(exact, dtype=torch.float64).quantile(
+        torch.tensor([0.025, 0.975], dtype=torch.float64), dim=0)
+    assert bool((high - low >= 1 / 3).all())  # wide intervals: a wrong resampling would show
+    result = performance_profile(scores, thresholds, num_resamples=20000, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(result.low, low)
+    torch.testing.assert_close(result.high, high)
+
+
 def test_statistics_input_errors():
     with pytest.raises(ValueError, match="runs, tasks"):
         stratified_bootstrap(torch.zeros(4))

@@ -171,9 +171,16 @@ def test_envs_expose_the_jump_measures() -> None:
         assert float(td["next", key]) == pytest.approx(info[key], abs=1e-4)
     step = make_env("hopper_jump", mode="step", seed=1)
     check_env_specs(step)
-    rollout = step.rollout(5)
-    assert rollout["next", "max_height"].shape == (5,)
-    assert bool((rollout["next", "max_height"] > 1.4).all())
+    rollout = step.rollout(60)
+    nxt = rollout["next"]
+    assert nxt["max_height"].shape == (60,) and not bool(nxt["done"].any())
+    # max_height is the running maximum of the torso height after each step (observation[1],
+    # the root's z; the reset pose is not counted), goal_dist the norm of foot minus goal (12:15)
+    heights = nxt["observation"][:, 1].double()
+    torch.testing.assert_close(nxt["max_height"].double(), torch.cummax(heights, 0).values, rtol=0, atol=1e-6)
+    assert float(heights[-1]) < float(nxt["max_height"][-1]) - 0.01  # the hopper has come down
+    torch.testing.assert_close(nxt["goal_dist"].double(), nxt["observation"][:, 12:15].double().norm(dim=-1),
+                               rtol=0, atol=1e-6)
 
 
 def test_gymnasium_contracts() -> None:

@@ -91,10 +91,15 @@ def test_pink_module_restarts_a_single_env_and_continues_past_the_horizon():
     assert torch.equal(torch.cat([first[None], rest]), sequence[:, :4, 0].T)
     assert restarted[0] == sequence[0, 4, 0]  # env 0 goes on with its sequence
     assert restarted[1] == module._noise[1, 0, 0] and restarted[1] != sequence[1, 4, 0]
-    with set_exploration_type(ExplorationType.RANDOM):  # beyond the horizon: a fresh sequence
-        for _ in range(10):
-            value = step([False, False])
-    assert torch.isfinite(value).all()
+    restarted_sequence = module._noise[1].clone()
+    with set_exploration_type(ExplorationType.RANDOM):
+        tail = torch.stack([step([False, False]) for _ in range(3)])
+        beyond = step([False, False])
+    assert torch.equal(tail[:, 0], sequence[0, 5:8, 0])  # env 0 plays its sequence to the end
+    assert torch.equal(tail[:, 1], restarted_sequence[1:4, 0])
+    # env 0 is past the horizon: it starts a fresh sequence; env 1 goes on with its own
+    assert beyond[0] == module._noise[0, 0, 0] and not torch.equal(module._noise[0], sequence[0])
+    assert beyond[1] == restarted_sequence[4, 0] and torch.equal(module._noise[1], restarted_sequence)
 
 
 def test_pink_module_squash_is_tanh_normals_and_deterministic_mode_is_left_alone():

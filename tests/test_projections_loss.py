@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
+import scipy.linalg
 import torch
 from torch.distributions import MultivariateNormal, kl_divergence
 
@@ -57,15 +59,44 @@ def test_trust_region_loss_vanishes_inside_the_region_and_for_identity():
     assert float(ident.trust_region_loss(loc, L, old_loc, old_L)) == 0.0
 
 
+def _reference_distances(name, loc, L, ref_loc, ref_L):
+    """Per-row (mean part, covariance part) of the closed-form metrics from their formulas in
+    NumPy (no library distance): the Mahalanobis mean part, and ``||Sigma - Sigma_r||_F^2``
+    (Frobenius) or ``||S_r^-1 (S - S_r)||_F^2`` with symmetric roots ``S`` (W2, precision-scaled)."""
+    mean_parts, cov_parts = [], []
+    rows = (x.detach().numpy() for x in (loc, L, ref_loc, ref_L))
+    for mu, factor, mu_r, factor_r in zip(*rows):
+        sigma, sigma_r = factor @ factor.T, factor_r @ factor_r.T
+        diff = mu - mu_r
+        mean_parts.append(diff @ np.linalg.solve(sigma_r, diff))
+        if name == "frobenius":
+            cov_parts.append(np.sum((sigma - sigma_r) ** 2))
+        else:
+            root, root_r = np.real(scipy.linalg.sqrtm(sigma)), np.real(scipy.linalg.sqrtm(sigma_r))
+            cov_parts.append(np.sum(np.linalg.solve(root_r, root - root_r) ** 2))
+    return np.array(mean_parts), np.array(cov_parts)
+
+
+def _reference_trust_region_loss(name, coef, loc, L, proj_loc, proj_L):
+    mean_parts, cov_parts = _reference_distances(name, loc, L, proj_loc, proj_L)
+    return coef * float(np.mean(mean_parts + cov_parts))
+
+
 @pytest.mark.parametrize("cls", [FrobeniusProjection, W2Projection])
-def test_closed_form_losses_use_their_own_distance(cls):
+def test_closed_form_losses_match_their_formulas(cls):
     loc, L, old_loc, old_L = random_problem((6,), 3, seed=3)
-    proj = cls(0.01, 0.005)
+    proj = cls(0.01, 0.005, trust_region_coef=1.5)
     res = proj(loc, L, old_loc, old_L)
-    d_mean, d_cov = proj.distance(loc, L, res.loc, res.scale_tril)
-    expected = d_mean.mean() + d_cov.mean()
-    torch.testing.assert_close(proj.trust_region_loss(loc, L, res.loc, res.scale_tril), expected)
-    assert float(expected) > 0
+    assert float(res.diagnostics["frac_cov_projected"]) > 0  # the projection moved the policy
+    expected = _reference_trust_region_loss(proj.name, 1.5, loc, L, res.loc, res.scale_tril)
+    loss = proj.trust_region_loss(loc.requires_grad_(True), L, res.loc, res.scale_tril)
+    assert float(loss.detach()) == pytest.approx(expected, rel=1e-9)
+    assert expected > 1e-3
+    # Gradient w.r.t. loc: coef / B * 2 Sigma~^-1 (mu - mu~) (the projection is detached).
+    (grad_loc,) = torch.autograd.grad(loss, loc)
+    sigma_proj = res.scale_tril @ res.scale_tril.mT
+    diff = (loc - res.loc).detach().unsqueeze(-1)
+    torch.testing.assert_close(grad_loc, 1.5 / 6 * 2 * torch.linalg.solve(sigma_proj, diff).squeeze(-1))
 
 
 def test_shared_covariance_loss_counts_the_covariance_once():
@@ -183,3 +214,32 @@ def test_diagnostics_are_detached_scalars():
         for key, value in res.diagnostics.items():
             assert value.ndim == 0 and not value.requires_grad, key
             assert math.isfinite(float(value)), key
+
+
+@pytest.mark.parametrize("cls", [FrobeniusProjection, W2Projection])
+def test_closed_form_diagnostics_values(cls):
+    """The own-metric distances, the fractions projected and the KL parts against the old policy,
+    before and after, each from an independent computation."""
+    loc, L, old_loc, old_L = random_problem((8,), 3, seed=10)
+    proj = cls(0.05, 0.01)
+    res = proj(loc, L, old_loc, old_L)
+    diag = res.diagnostics
+    mean_before, cov_before = _reference_distances(proj.name, loc, L, old_loc, old_L)
+    mean_after, cov_after = _reference_distances(proj.name, res.loc, res.scale_tril, old_loc, old_L)
+    assert 0 < (mean_before > 0.05).mean() < 1 and 0 < (cov_before > 0.01).mean() <= 1
+    for key, value in (("mean_dist_before", mean_before), ("mean_dist_after", mean_after),
+                       ("cov_dist_before", cov_before), ("cov_dist_after", cov_after),
+                       ("frac_mean_projected", mean_before > 0.05), ("frac_cov_projected", cov_before > 0.01)):
+        assert float(diag[key]) == pytest.approx(float(np.mean(value)), rel=1e-8), key
+    np.testing.assert_allclose(mean_after, np.minimum(mean_before, 0.05), rtol=1e-8)
+    np.testing.assert_allclose(cov_after, np.minimum(cov_before, 0.01), rtol=1e-8)
+    assert float(diag["max_violation"]) < 1e-8
+    # the KL parts sum to the full KL from torch.distributions, before and after
+    old = MultivariateNormal(old_loc, scale_tril=old_L)
+    for when, (new_loc, new_L) in (("before", (loc, L)), ("after", (res.loc, res.scale_tril))):
+        kl = kl_divergence(MultivariateNormal(new_loc, scale_tril=new_L), old).mean()
+        torch.testing.assert_close(diag[f"kl_mean_{when}"] + diag[f"kl_cov_{when}"], kl)
+        sigma_old = old_L @ old_L.mT
+        diff = (new_loc - old_loc).unsqueeze(-1)
+        kl_mean = 0.5 * (diff.mT @ torch.linalg.solve(sigma_old, diff)).squeeze((-2, -1)).mean()
+        torch.testing.assert_close(diag[f"kl_mean_{when}"], kl_mean)

@@ -242,6 +242,9 @@ def test_keys_follow_set_keys_and_tooling_lists_them():
     td.rename_key_(("segments", "index"), ("segs", "idx"))
     est.set_keys(segment_index=("segs", "idx"), segment_advantage="adv", segment_valid="ok")
     est(td)
-    assert td["adv"].shape == (2, 2) and td["ok"].all()
+    expected, mask = hand_segments(values, rewards, torch.ones(2, 6, dtype=torch.bool),
+                                   td["segs", "idx"], est.gamma)
+    torch.testing.assert_close(td["adv"], expected)
+    assert torch.equal(td["ok"], mask) and ("segments", "advantage") not in td.keys(True)
     with pytest.raises(KeyError, match="not found in value network out_keys"):
         est.set_keys(value="state_value")

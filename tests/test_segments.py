@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from scipy.stats import chisquare
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -25,14 +26,17 @@ def episodes(n=6, T=100, D=3, seed=0):
 def test_fixed_scheme_matches_reference_rule(T, B):
     sampler = SegmentSampler(num_steps=T, num_boundaries=B, seed=1)
     stride, spare = T // B, T % B
-    offsets = set()
-    for _ in range(200):
+    offsets = []
+    for _ in range(400):
         bounds = sampler.sample_boundaries()
         assert bounds.shape == (B,)
-        offsets.add(int(bounds[0]))
+        offsets.append(int(bounds[0]))
         torch.testing.assert_close(torch.diff(bounds), torch.full((B - 1,), stride))
         assert 0 <= int(bounds[0]) and int(bounds[-1]) <= T - 1
-    assert offsets == set(range(stride + spare))  # every allowed offset occurs, nothing else
+    assert set(offsets) == set(range(stride + spare))  # every allowed offset occurs, nothing else
+    # and uniformly: chi-square goodness of fit of the offset counts
+    counts = torch.bincount(torch.tensor(offsets), minlength=stride + spare)
+    assert chisquare(counts.numpy()).pvalue > 1e-3
 
 
 def test_segments_container_on_a_batch():
