@@ -199,6 +199,10 @@ class TestMetaWorldTracking:
         assert out["unstable"] and terminated and not truncated
         assert out["episode_length"] == 11
         assert out["step_reward"][10] == -10.0 and not out["step_reward"][11:].any()
+        # the failed step repeats the last valid state, and only it terminates
+        np.testing.assert_array_equal(out["step_obs"][11], out["step_obs"][10])
+        np.testing.assert_array_equal(out["executed_pos"][10], out["executed_pos"][9])
+        np.testing.assert_array_equal(out["step_terminated"], np.arange(500) == 10)
         assert np.isfinite(out["step_obs"]).all()
         assert ret == pytest.approx(out["step_reward"][:10].sum() - 10.0)
 

@@ -85,12 +85,13 @@ def test_seeded_resets_are_reproducible():
 
 
 def test_bad_actions(push):
-    push.reset(seed=0)
+    obs0, _ = push.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(4,\).*\(3,\)"):
         push.step(np.zeros(3))
     mocap = push.unwrapped.data.mocap_pos[0].copy()
     obs, reward, terminated, truncated, info = push.step(np.array([0.0, np.nan, 0.0, 0.0]))
     assert info["invalid_action"] and terminated and reward == push.failure_penalty
+    np.testing.assert_array_equal(obs, obs0)  # the last valid observation, the reset's
     np.testing.assert_array_equal(push.unwrapped.data.mocap_pos[0], mocap)  # not simulated
     with pytest.raises(RuntimeError, match="reset"):
         push.step(np.zeros(4))
@@ -98,10 +99,15 @@ def test_bad_actions(push):
 
 def test_instability_is_flagged(push):
     push.reset(seed=0)
+    first, *_ = push.step(np.zeros(4))
     push.unwrapped.data.qvel[:] = np.nan
     obs, reward, terminated, truncated, info = push.step(np.zeros(4))
     assert info["unstable"] and terminated and not info["is_success"]
-    assert reward == push.failure_penalty and np.isfinite(obs).all()
+    # the last valid observation, not what MuJoCo left after resetting the broken state
+    assert reward == push.failure_penalty
+    np.testing.assert_array_equal(obs, first)
+    with pytest.raises(RuntimeError, match="reset"):
+        push.step(np.zeros(4))
 
 
 def test_reach_success_is_reported():

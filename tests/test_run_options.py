@@ -34,6 +34,13 @@ def test_float64_learner(tmp_path):
     history = trainer.train()
     assert len(history) == 2 and all(math.isfinite(row["loss_objective"]) for row in history)
     assert history[1]["eval_return"] is not None
+    # the same run in float32 computes the same first iteration up to float32 rounding
+    single = TCETrainer(config(tmp_path / "float32", "train.dtype=float32", "train.total_env_steps=1600",
+                               "policy.epochs=2", "critic.epochs=2", "eval.every_iters=0"))
+    first = single.train()[0]
+    assert first["train_return"] == pytest.approx(history[0]["train_return"], rel=1e-5)
+    for key in ("loss_critic", "loss_objective"):
+        assert first[key] == pytest.approx(history[0][key], rel=1e-3), key
     learner = trainer.policy.state_dict()
     for key, value in trainer.collect_policy.state_dict().items():
         assert value.dtype == (torch.float32 if value.is_floating_point() else learner[key].dtype)

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tests.checkpoints import assert_same_state
 from tests.learning import assert_learns
 from torchrl_tce.envs import make_env
 from torchrl_tce.trainers import SACTrainer, load_config, make_sac_mp, make_trainer
@@ -44,7 +46,17 @@ def test_mp_parameters_stay_inside_the_action_bound():
         for p in sac.actor.parameters():
             p.add_(torch.randn_like(p))
     params = torch.cat([env.rollout(1, sac.policy)["mp_params"] for _ in range(20)])
-    assert float(params.abs().max()) <= 0.3 and float(params.abs().max()) > 0.2
+    assert float(params.detach().abs().max()) <= 0.3 and float(params.detach().abs().max()) > 0.2
+    # the deterministic parameters are 0.3 tanh(loc), and the trajectory tracked is the ProDMP's
+    # of those parameters at the control times t0 + (k + 1) dt
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        td = env.rollout(1, sac.policy)  # one episode: batch [1]
+    torch.testing.assert_close(td["mp_params"], 0.3 * torch.tanh(td["loc"]), rtol=1e-5, atol=1e-6)
+    steps = td["action", "pos"].shape[-2]
+    times = td["init_time"][:, None] + sac.prodmp.dt * torch.arange(1, steps + 1, dtype=td["init_time"].dtype)
+    pos, vel = sac.prodmp.trajectory(td["mp_params"], td["init_time"], td["init_pos"], td["init_vel"], times)
+    torch.testing.assert_close(td["action", "pos"], pos)
+    torch.testing.assert_close(td["action", "vel"], vel)
 
 
 def test_trainer_by_algorithm_and_resume_keeps_the_buffer(tmp_path):
@@ -58,6 +70,11 @@ def test_trainer_by_algorithm_and_resume_keeps_the_buffer(tmp_path):
     part.num_iters = 2
     part.train()
     saved_buffer = part.buffer[:].clone()
+    # the buffer holds each iteration's 32 episodes in order, their rewards scaled by sac.reward_scale
+    assert part.cfg.sac.reward_scale == 0.1
+    for k in range(2):
+        stored = saved_buffer[32 * k:32 * (k + 1)]["next", "reward"].double().mean()
+        assert float(stored) == pytest.approx(0.1 * part.history[k]["train_return"], rel=1e-5)
     saved_loss = {k: v.clone() for k, v in part.loss.state_dict().items()}
     resumed = SACTrainer(config(tmp_path, *steps, "resume=true"))
     assert resumed.iteration == 2 and len(resumed.buffer) == 64
@@ -65,11 +82,9 @@ def test_trainer_by_algorithm_and_resume_keeps_the_buffer(tmp_path):
     for key, value in saved_loss.items():
         torch.testing.assert_close(resumed.loss.state_dict()[key], value, msg=key)
     for name in ("actor_opt", "qvalue_opt", "alpha_opt"):  # Adam's moments and step counts
-        saved, loaded = getattr(part, name).state_dict()["state"], getattr(resumed, name).state_dict()["state"]
-        assert saved.keys() == loaded.keys() and len(saved) > 0, name
-        for index, moments in saved.items():
-            for key, value in moments.items():
-                torch.testing.assert_close(loaded[index][key], value, rtol=0, atol=0, msg=f"{name} {key}")
+        saved = getattr(part, name).state_dict()
+        assert len(saved["state"]) > 0, name
+        assert_same_state(saved, getattr(resumed, name).state_dict(), name)
     resumed.train()
     assert len(resumed.buffer) == 96 and (resumed.buffer[:64] == saved_buffer).all()
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3]

@@ -11,6 +11,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tests.checkpoints import assert_same_state
 from tests.learning import assert_learns
 from torchrl_tce.projections import make_projection
 from torchrl_tce.trainers import (
@@ -248,16 +249,25 @@ def test_learner_scores_what_the_workers_collected_after_updates(tmp_path):
     learner's log-probabilities of a fresh batch equal the ones the workers stored."""
     cfg = config("trpl", tmp_path, "env.num_workers=2", "train.total_env_steps=3000")
     trainer = OnPolicyStepTrainer(cfg)
+    # the statistics start from two random-action episodes and then take each batch once
+    start_mean, start_count = trainer.obs_norm.mean.double().clone(), float(trainer.obs_norm.count)
+    assert start_count == 2 * trainer.interaction.horizon
+    seen = []
     collector = trainer._make_collector()
     try:
         batches = iter(collector)
         for _ in range(3):
-            trainer.update_from_batch(next(batches), collector)
+            collected = next(batches)
+            seen.append(collected.reshape(-1)["observation"].double())
+            trainer.update_from_batch(collected, collector)
         batch = next(batches)
     finally:
         collector.shutdown()
     assert batch.shape == (2, 500)  # time last, one row per worker
-    assert trainer.obs_norm.count > 3000
+    seen = torch.cat(seen)
+    assert float(trainer.obs_norm.count) == start_count + len(seen) == 3100
+    expected_mean = (start_count * start_mean + seen.sum(0)) / (start_count + len(seen))
+    torch.testing.assert_close(trainer.obs_norm.mean.double(), expected_mean, rtol=1e-6, atol=1e-6)
     flat = trainer.to_learner(batch).reshape(-1)
     with torch.no_grad():
         new = trainer.parts.actor.get_dist_params(flat.clone())
@@ -299,10 +309,14 @@ def test_step_trainers_resume_from_their_checkpoint(tmp_path, name):
     first.train()
     resumed = make_trainer(config(name, tmp_path, f"train.total_env_steps={3 * steps}", "resume=true", *common))
     assert resumed.iteration == 2 and resumed.env_steps == 2 * steps
-    for a, b in zip(first.policy.state_dict().values(), resumed.policy.state_dict().values()):
-        assert torch.equal(a, b)
+    state, loaded = first.state_dict(), resumed.state_dict()
+    parts = {"ppo": ("policy", "critic", "optimizer", "scheduler"),
+             "sac": ("loss", "actor_opt", "qvalue_opt", "alpha_opt", "buffer")}[name]
+    for key in parts:  # networks (SAC: with the target networks), optimisers, schedule, buffer
+        assert_same_state(state[key], loaded[key], key)
     if name == "sac":
         assert isinstance(resumed, SACTrainer) and len(resumed.buffer) == 2 * steps
+        assert (resumed.buffer[:] == first.buffer[:]).all()
     history = resumed.train()
     assert [row["iteration"] for row in history] == [1, 2, 3]
     assert history[-1]["env_steps"] == 3 * steps

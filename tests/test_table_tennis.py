@@ -313,7 +313,10 @@ def test_unstable_simulation_ends_the_episode_flagged(corruption: str) -> None:
     pos = np.tile([0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 1.5], (350, 1))
     _, ret, terminated, _, out = episodic.step({"pos": pos, "vel": np.zeros_like(pos)})
     assert out["unstable"] and terminated and out["episode_length"] == 41
-    assert out["step_reward"][40] == -25.0 and ret <= -25.0
+    # the penalty is the episode's only reward (this pose is inside the joint limits, and the
+    # game's reward comes at the episode's end), and the failed step repeats the last state
+    assert out["step_reward"][40] == -25.0 and ret == -25.0 and not out["step_reward"][:40].any()
+    np.testing.assert_array_equal(out["step_obs"][41], out["step_obs"][40])
 
 
 def test_gymnasium_and_torchrl_contracts() -> None:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.checkpoints import assert_same_state
 from tests.learning import assert_learns
 from torchrl_tce import plot
 from torchrl_tce.train import main as train_main
@@ -68,6 +69,12 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     assert resumed.iteration == 3
     for key, value in resumed.policy_net.state_dict().items():
         torch.testing.assert_close(value, first_weights[key])
+    # the critic, both optimisers (Adam's moments and step counts), both LR schedules and the
+    # segment sampler's generator as the first run left them
+    state, loaded = trainer.state_dict(), resumed.state_dict()
+    assert len(state["policy_opt"]["state"]) > 0 and len(state["critic_opt"]["state"]) > 0
+    for key in ("critic", "policy_opt", "critic_opt", "policy_sched", "critic_sched", "sampler_rng"):
+        assert_same_state(state[key], loaded[key], key)
     history = resumed.train()
     assert [row["iteration"] for row in history] == [1, 2, 3, 4, 5]
     assert history[:3] == saved["history"]
