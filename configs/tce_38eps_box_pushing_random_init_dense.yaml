@@ -1,6 +1,7 @@
 # TCE on box pushing, random initial box pose, dense reward: the config with the schedules scaled
 # to 20M steps (tce_fast20m_box_pushing_random_init_dense.yaml) at half its batch, 38 episodes
-# per iteration (docs/results/README.md, "38 episodes per iteration").
+# per iteration (docs/results/README.md, "38 episodes per iteration": seed 0 followed the
+# 76-episode run's curve per env step to 8.9M steps, no gain).
 # In the runs of that config the covariance bound is active in every iteration and the mean bound
 # for 78% of the contexts, so the trust region, not the data, sets how far the policy moves per
 # iteration; halving the batch from 152 to 76 episodes was the largest gain per env step so far.
