@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.linalg
 import torch
 
-from tests.test_projections_helpers import random_problem, random_scale_tril
+from tests.test_projections_helpers import np_sqrtm, random_problem, random_scale_tril
 from torchrl_tce.projections import (
     FrobeniusProjection,
     KLProjection,
@@ -49,11 +48,6 @@ def test_frobenius_matches_numpy_closed_form():
     assert torch.equal(res.scale_tril, torch.tril(res.scale_tril))
 
 
-def _np_sqrtm(sigma):
-    root = scipy.linalg.sqrtm(sigma)
-    return np.real(root)
-
-
 @pytest.mark.parametrize("scale_prec", [True, False])
 def test_w2_matches_scipy_sqrtm_closed_form(scale_prec):
     loc, L, old_loc, old_L = random_problem((16,), 4, seed=2)
@@ -63,7 +57,7 @@ def test_w2_matches_scipy_sqrtm_closed_form(scale_prec):
     for row in range(16):
         sigma = (L[row] @ L[row].T).numpy()
         old_sigma = (old_L[row] @ old_L[row].T).numpy()
-        root, old_root = _np_sqrtm(sigma), _np_sqrtm(old_sigma)
+        root, old_root = np_sqrtm(sigma), np_sqrtm(old_sigma)
         if scale_prec:
             c = np.trace(np.linalg.solve(old_sigma, sigma)) + 4 - 2 * np.trace(np.linalg.solve(old_root, root))
         else:
@@ -149,7 +143,7 @@ def test_distance_helpers_against_numpy():
     _, L, _, old_L = random_problem((), 4, seed=8)
     sigma, old_sigma = (L @ L.T).numpy(), (old_L @ old_L.T).numpy()
     assert float(frobenius_cov_distance(L, old_L)) == pytest.approx(np.sum((sigma - old_sigma) ** 2))
-    root, old_root = _np_sqrtm(sigma), _np_sqrtm(old_sigma)
+    root, old_root = np_sqrtm(sigma), np_sqrtm(old_sigma)
     assert float(w2_cov_distance(L, old_L, scale_prec=False)) == pytest.approx(
         np.trace(sigma + old_sigma - 2 * old_root @ root), rel=1e-10
     )

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 import torch
 from torch.distributions import MultivariateNormal, Normal, kl_divergence
 
@@ -73,6 +74,11 @@ def random_problem(batch, n, *, cond=10.0, size=0.3, mean_size=0.5, seed=0, dtyp
     row = 2.0 * torch.rand(*batch, 1, generator=gen, dtype=f64)
     loc = old_loc + mean_size * row * torch.randn(*batch, n, generator=gen, dtype=f64)
     return tuple(x.to(dtype) for x in (loc, L, old_loc, old_L))
+
+
+def np_sqrtm(sigma: np.ndarray) -> np.ndarray:
+    """Symmetric square root of an SPD matrix (SciPy's, real part)."""
+    return np.real(scipy.linalg.sqrtm(sigma))
 
 
 def np_kl_cov(sigma: np.ndarray, old_sigma: np.ndarray) -> float:

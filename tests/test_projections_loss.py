@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-import scipy.linalg
 import torch
 from torch.distributions import MultivariateNormal, kl_divergence
 
-from tests.test_projections_helpers import random_problem, random_scale_tril
+from tests.test_projections_helpers import np_sqrtm, random_problem, random_scale_tril
 from torchrl_tce.projections import (
     EntropySchedule,
     FrobeniusProjection,
@@ -72,7 +71,7 @@ def _reference_distances(name, loc, L, ref_loc, ref_L):
         if name == "frobenius":
             cov_parts.append(np.sum((sigma - sigma_r) ** 2))
         else:
-            root, root_r = np.real(scipy.linalg.sqrtm(sigma)), np.real(scipy.linalg.sqrtm(sigma_r))
+            root, root_r = np_sqrtm(sigma), np_sqrtm(sigma_r)
             cov_parts.append(np.sum(np.linalg.solve(root_r, root - root_r) ** 2))
     return np.array(mean_parts), np.array(cov_parts)
 
