@@ -79,8 +79,7 @@ def test_trainer_by_algorithm_and_resume_keeps_the_buffer(tmp_path):
     resumed = SACTrainer(config(tmp_path, *steps, "resume=true"))
     assert resumed.iteration == 2 and len(resumed.buffer) == 64
     assert (resumed.buffer[:] == saved_buffer).all()
-    for key, value in saved_loss.items():
-        torch.testing.assert_close(resumed.loss.state_dict()[key], value, msg=key)
+    assert_same_state(saved_loss, dict(resumed.loss.state_dict()), "loss")
     for name in ("actor_opt", "qvalue_opt", "alpha_opt"):  # Adam's moments and step counts
         saved = getattr(part, name).state_dict()
         assert len(saved["state"]) > 0, name

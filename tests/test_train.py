@@ -59,7 +59,6 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     assert sum(per["success"]) / 3 == pytest.approx(final["success"])
     assert trainer.evaluate(episodes=1, seed=5)[1] == pytest.approx(per["return"][0])
     assert len(set(per["return"])) == 3  # three different contexts
-    first_weights = {k: v.clone() for k, v in trainer.policy_net.state_dict().items()}
 
     # a new process (trainer) continues the run with a larger budget
     resumed_cfg = ("env.num_workers=2", "train.episodes_per_iter=8", "train.total_env_steps=2000",
@@ -67,13 +66,12 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
                    "resume=true", "eval.final_episodes=2")
     resumed = TCETrainer(config(tmp_path, *resumed_cfg))
     assert resumed.iteration == 3
-    for key, value in resumed.policy_net.state_dict().items():
-        torch.testing.assert_close(value, first_weights[key])
-    # the critic, both optimisers (Adam's moments and step counts), both LR schedules and the
-    # segment sampler's generator as the first run left them
+    # the policy, the critic, both optimisers (Adam's moments and step counts), both LR schedules
+    # and the segment sampler's generator as the first run left them
     state, loaded = trainer.state_dict(), resumed.state_dict()
     assert len(state["policy_opt"]["state"]) > 0 and len(state["critic_opt"]["state"]) > 0
-    for key in ("critic", "policy_opt", "critic_opt", "policy_sched", "critic_sched", "sampler_rng"):
+    for key in ("policy_net", "critic", "policy_opt", "critic_opt", "policy_sched", "critic_sched",
+                "sampler_rng"):
         assert_same_state(state[key], loaded[key], key)
     history = resumed.train()
     assert [row["iteration"] for row in history] == [1, 2, 3, 4, 5]
