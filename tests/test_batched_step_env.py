@@ -190,3 +190,24 @@ def test_neighbouring_seeds_collect_from_different_episode_streams(tmp_path):
         contexts.append({tuple(row.tolist()) for row in starts})
     assert len(contexts[0]) == len(contexts[1]) == 10
     assert not contexts[0] & contexts[1]
+
+
+def test_a_single_process_collector_starts_from_its_seed_like_a_worker(tmp_path):
+    """``env.num_workers=0``: each copy plays the seeded stream's episodes, those of the same copy of
+    worker 0 of a 2-worker collector under the same seed (before, its first episode was the one
+    the env drew when built, a repeat of the second)."""
+    def collect(workers, batches):
+        cfg = load_config("configs/ppo_point_mass.yaml", [f"log.out_dir={tmp_path / str(workers)}", "log.logger=none",
+                                                         f"env.num_workers={workers}", "step.envs_per_worker=5"])
+        collector = OnPolicyStepTrainer(cfg)._make_collector()
+        try:
+            return [batch for batch, _ in zip(collector, range(batches))]
+        finally:
+            collector.shutdown()
+
+    (single,) = collect(0, 1)  # 5 copies x 200 steps: two episodes per copy
+    assert single.shape == (5, 200)
+    starts = single["observation"][:, ::100, 4:]  # copy x episode x context
+    worker0 = torch.stack([batch["observation"][0, :, 0, 4:] for batch in collect(2, 2)], dim=1)
+    torch.testing.assert_close(starts, worker0, rtol=0, atol=0)
+    assert len({tuple(row.tolist()) for row in starts.reshape(10, 2)}) == 10

@@ -27,21 +27,26 @@ def _trainer(tmp_path, *overrides):
     return make_trainer(cfg)
 
 
-def _keys(td):
-    return {key: (tuple(td[key].shape[1:]), td[key].dtype) for key in td.keys(True, True)}
+def _collected(td):
+    """The batch without the collector's trajectory ids (they count episodes per process)."""
+    return td.exclude(("collector", "traj_ids"))
 
 
 def test_ray_batches_match_the_local_backend_and_follow_the_weights(tmp_path):
     local = _trainer(tmp_path / "local", "env.num_workers=2")
     collector = local._make_collector()
-    local_batch = next(iter(collector)).reshape(-1)
+    local_batches = [batch.reshape(-1) for batch, _ in zip(collector, range(2))]
     collector.shutdown()
     remote = _trainer(tmp_path / "ray", "env.backend=ray", "env.ray.num_collectors=2")
     collector = remote._make_collector()
     batches = iter(collector)
-    batch = next(batches).reshape(-1)
-    assert batch.shape == local_batch.shape == (8,)
-    assert _keys(batch) == _keys(local_batch)
+    # value by value: remote collector i draws worker i's contexts and policy samples
+    for local_batch in local_batches:
+        batch = next(batches).reshape(-1)
+        assert batch.shape == local_batch.shape == (8,)
+        assert set(_collected(batch).keys(True, True)) == set(_collected(local_batch).keys(True, True))
+        torch.testing.assert_close(_collected(batch), _collected(local_batch), rtol=0, atol=0)
+    assert len({tuple(row.tolist()) for row in local_batches[0]["observation"]}) == 8  # no repeated context
     # new weights reach the remote collectors: their stored means are the learner's
     with torch.no_grad():
         for param in remote.policy.parameters():

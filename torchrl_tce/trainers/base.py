@@ -47,6 +47,22 @@ def collection_seed(seed: int, iteration: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0])
 
 
+class SeededCollector(Collector):
+    """TorchRL's :class:`~torchrl.collectors.Collector` whose ``set_seed`` also seeds torch (the
+    policy's samples) and restarts the episodes, as the workers of a ``MultiSyncCollector`` do.
+
+    Ray's remote collectors use it: without the restart, a collector's first episode is the one
+    its env drew when it was built, before the seed (a repeat of the seeded stream's first one
+    where both seeds agree), and without the torch seed the remote processes' samples would not
+    follow the run's seed."""
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        out = super().set_seed(seed, static_seed=static_seed)
+        torch.manual_seed(seed)
+        self.reset()
+        return out
+
+
 @contextlib.contextmanager
 def torch_threads(num_threads: int):
     """Runs the block with ``num_threads`` intra-op threads and restores the count found."""
@@ -127,12 +143,14 @@ class Trainer:
             return self._make_ray_collector(kwargs, seed)
         if cfg.env.num_workers == 0:
             collector = Collector(self.interaction.collector_env_fn(seed), **kwargs)
-        else:
-            # workers keep their own copy of the weights until update_policy_weights_()
-            schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
-            env_fns = [self.interaction.collector_env_fn(seed + 100 * worker) for worker in range(cfg.env.num_workers)]
-            collector = MultiSyncCollector(env_fns, weight_sync_schemes=schemes, **kwargs)
-        collector.set_seed(seed)  # also seeds torch in every worker (the policy's samples)
+            collector.set_seed(seed)
+            collector.reset()  # the first episode from the seed, not the env's draw when built
+            return collector
+        # workers keep their own copy of the weights until update_policy_weights_()
+        schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
+        env_fns = [self.interaction.collector_env_fn(seed + 100 * worker) for worker in range(cfg.env.num_workers)]
+        collector = MultiSyncCollector(env_fns, weight_sync_schemes=schemes, **kwargs)
+        collector.set_seed(seed)  # also seeds torch in every worker and restarts the episodes
         return collector
 
     def _make_ray_collector(self, kwargs: dict[str, Any], seed: int):
@@ -162,7 +180,7 @@ class Trainer:
             # a finite total: RayCollector's iterator never yields with total_frames=-1
             total_frames=(self.num_iters - self.iteration) * frames,
             num_collectors=rc.num_collectors, sync=True,
-            collector_class=MultiSyncCollector if workers > 1 else Collector,
+            collector_class=MultiSyncCollector if workers > 1 else SeededCollector,
             collector_kwargs=remote_kwargs, num_workers_per_collector=workers,
             remote_configs={"num_cpus": rc.cpus_per_collector}, **kwargs)
         collector.update_policy_weights_(self.collect_policy)
