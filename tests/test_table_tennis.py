@@ -373,18 +373,34 @@ def test_a_shorter_episode_truncates_without_the_games_reward(original):
     game's own end at step 350 pays its reward (the first recorded episode lasts 350 steps)."""
     i = int(np.flatnonzero(original["length"] == 350)[0])
     pos, vel = original["des_pos"][i], original["des_vel"][i]
-    for steps, expected_length in ((350, 350), (300, 300)):
+    runs = {}
+    for steps in (350, 300):
         env = TableTennisEnv(max_episode_steps=steps)
         env.reset(seed=int(original["seed"][i]))
-        rewards = []
+        arm, rewards = [], []
         for t in range(350):
-            _, reward, terminated, truncated, _ = env.step(env.tracking_action(pos[t], vel[t]))
+            obs, reward, terminated, truncated, _ = env.step(env.tracking_action(pos[t], vel[t]))
+            arm.append(obs[:7])
             rewards.append(reward)
             if terminated or truncated:
                 break
-        assert len(rewards) == expected_length
-        assert (terminated, truncated) == ((True, False) if steps == 350 else (False, True))
-        assert (sum(rewards) > 0) == (steps == 350)
+        runs[steps] = (np.array(arm), np.array(rewards), terminated, truncated)
+    full_arm, full_rewards, full_terminated, full_truncated = runs[350]
+    short_arm, short_rewards, short_terminated, short_truncated = runs[300]
+    # the full episode is the original's: the same joints until the ball touches a link box (step
+    # 129, see the module docstring), then within 2e-3 rad; its only reward is the game's end, on
+    # the original's step, 2.9% from the original's (the landing point moved with the contact)
+    assert (len(full_rewards), full_terminated, full_truncated) == (350, True, False)
+    np.testing.assert_allclose(full_arm[:129], original["arm_qpos"][i][:129], atol=1e-6)
+    np.testing.assert_allclose(full_arm, original["arm_qpos"][i], atol=2e-3)
+    np.testing.assert_array_equal(np.flatnonzero(full_rewards), [349])
+    np.testing.assert_array_equal(np.flatnonzero(original["step_reward"][i]), [349])
+    assert full_rewards[-1] == pytest.approx(original["step_reward"][i][-1], rel=0.03)
+    # the short one is the same episode cut at step 300, truncated, and earns nothing
+    assert (len(short_rewards), short_terminated, short_truncated) == (300, False, True)
+    np.testing.assert_array_equal(short_arm, full_arm[:300])
+    np.testing.assert_array_equal(short_rewards, full_rewards[:300])
+    assert not short_rewards.any()
     episodic = make_env("table_tennis_4d", max_episode_steps=300)
     assert episodic.horizon == 300
     with pytest.raises(ValueError, match="max_episode_steps"):
