@@ -200,6 +200,57 @@ def test_aggregate_names_missing_runs(tmp_path):
     assert aggregate_main([str(tmp_path / "nothing")]) == 2
 
 
+def test_a_partial_aggregate_leaves_unfinished_methods_out_of_the_statistics(tmp_path):
+    """A sweep spread over sessions: ``--partial`` computes the statistics of the methods with
+    every (task, seed) finished, names the others, and keeps all of them in the per-task table."""
+    from scipy.stats import trim_mean
+
+    from torchrl_tce.aggregate import main as aggregate_main
+
+    gen = torch.Generator().manual_seed(2)
+    methods = {"done": torch.rand(3, 2, generator=gen), "half": torch.rand(3, 2, generator=gen)}
+    write_fake_sweep(tmp_path / "sweep", methods)
+    results = tmp_path / "sweep" / "results.csv"
+    kept = [line for line in results.read_text().splitlines()
+            if not (line.startswith("half,") and ",task1," in line)]  # "half" finished task0 only
+    results.write_text("\n".join(kept) + "\n")
+    assert aggregate_main([str(tmp_path / "sweep"), "--resamples", "100"]) == 2  # strict by default
+    assert aggregate_main([str(tmp_path / "sweep"), "--resamples", "100", "--partial"]) == 0
+    with open(tmp_path / "sweep" / "aggregate.csv") as handle:
+        table = {row["method"]: row for row in csv.DictReader(handle)}
+    assert list(table) == ["done"]
+    brute = trim_mean(methods["done"].reshape(-1).numpy(), 0.25)
+    assert float(table["done"]["iqm_success"]) == pytest.approx(float(brute), rel=1e-6)
+    text = (tmp_path / "sweep" / "aggregate.md").read_text()
+    assert "half (3 runs to go)" in text
+    per_task = (tmp_path / "sweep" / "per_task.md").read_text().splitlines()
+    half = methods["half"][:, 0]
+    assert per_task[2].endswith(f"| {float(half.mean()):.2f} [{float(half.min()):.2f}, {float(half.max()):.2f}] "
+                                "(3 seeds) |")
+    assert per_task[3].endswith("| - |")
+
+
+def test_tables_of_the_finished_runs_without_training(tmp_path, capsys):
+    import json
+
+    path = write_sweep(tmp_path, seeds=[0, 1])
+    sweep = load_sweep(path)
+    done, pending = plan_runs(sweep)
+    done.run_dir.mkdir(parents=True)
+    (done.run_dir / "history.csv").write_text("iteration,env_steps,eval_success\n1,400,0.25\n2,800,0.5\n")
+    (done.run_dir / "final_eval.json").write_text(json.dumps(
+        {"env": "toy/point_mass", "algorithm": "tce", "seed": 0, "env_steps": 800, "iteration": 2, "episodes": 4,
+         "eval_seed": 777, "train_seconds": 12.5, "success": 0.5, "return": -3.0}))
+    assert sweep_main(["--config", str(path), "--tables"]) == 0
+    assert "1 of 2 runs finished" in capsys.readouterr().out
+    assert not pending.run_dir.exists()  # nothing was trained
+    with open(sweep.root / "results.csv", newline="") as handle:
+        (row,) = list(csv.DictReader(handle))
+    assert (row["seed"], float(row["success"]), float(row["train_s"])) == ("0", 0.5, 12.5)
+    with open(sweep.root / "histories.csv", newline="") as handle:
+        assert [float(r["eval_success"]) for r in csv.DictReader(handle)] == [0.25, 0.5]
+
+
 def test_sweep_analyzes_its_runs_into_a_smoothness_table(tmp_path):
     from torchrl_tce.aggregate import main as aggregate_main
 

@@ -23,9 +23,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help="output folder (default: the sweep's folder)")
     parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    parser.add_argument("--partial", action="store_true",
+                        help="leave methods with unfinished runs out of the statistics instead of stopping")
     args = parser.parse_args(argv)
     try:
-        table = aggregate_sweep(args.sweep_dir, args.out, args.resamples, args.seed)
+        table = aggregate_sweep(args.sweep_dir, args.out, args.resamples, args.seed, args.partial)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -1,7 +1,9 @@
 """Run a grid of training runs: ``python -m torchrl_tce.sweep --config configs/sweeps/<name>.yaml``.
 
 Finished runs are skipped and killed ones resume; ``results.csv`` (final evaluations) and
-``histories.csv`` (every run's history) land in the sweep's folder. ``--dry-run`` lists the runs.
+``histories.csv`` (every run's history) land in the sweep's folder. ``--dry-run`` lists the runs;
+``--tables`` writes the tables of the runs finished so far without training (then
+``python -m torchrl_tce.aggregate <folder> --partial``).
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_tce.experiments.sweep import load_sweep, plan_runs, run_sweep
+from torchrl_tce.experiments.sweep import load_sweep, plan_runs, run_sweep, write_finished_tables
 from torchrl_tce.trainers.config import ConfigError
 
 
@@ -17,6 +19,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="sweep file (YAML)")
     parser.add_argument("--dry-run", action="store_true", help="list the runs and their state only")
+    parser.add_argument("--tables", action="store_true",
+                        help="write results.csv and histories.csv of the finished runs only (no training)")
     args = parser.parse_args(argv)
     try:
         sweep = load_sweep(args.config)
@@ -25,6 +29,10 @@ def main(argv: list[str] | None = None) -> int:
                 state = "finished" if run.finished else ("resume" if (run.run_dir / "checkpoint.pt").is_file()
                                                          else "new")
                 print(f"{state:8s} {run.algorithm:6s} {run.task} seed {run.seed} -> {run.run_dir}")
+            return 0
+        if args.tables:
+            rows, results, _ = write_finished_tables(sweep)
+            print(f"{len(rows)} of {len(plan_runs(sweep))} runs finished; tables in {results.parent}")
             return 0
         rows = run_sweep(sweep)
     except ConfigError as err:

@@ -68,16 +68,29 @@ def curve_scores(histories: list[dict], method: str, key: str = "eval_success") 
     return scores, steps
 
 
+def _missing_runs(rows: list[dict], method: str) -> list[tuple[str, str]]:
+    """The (task, seed) pairs without a final success among every task of the sweep and the
+    seeds ``method`` has run (methods may run different numbers of seeds, not different tasks)."""
+    mine = [r for r in rows if r["config"] == method]
+    seeds = sorted({r["seed"] for r in mine}, key=int)
+    done = {(r["task"], r["seed"]) for r in mine if _number(r.get("success")) is not None}
+    return [(t, s) for t in sorted({r["task"] for r in rows}) for s in seeds if (t, s) not in done]
+
+
 def _fmt(interval: Interval) -> str:
     return f"{float(interval.estimate):.3f} [{float(interval.low):.3f}, {float(interval.high):.3f}]"
 
 
 def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, num_resamples: int = 2000,
-                    seed: int = 0) -> Path:
+                    seed: int = 0, partial: bool = False) -> Path:
     """Writes ``aggregate.csv``, ``aggregate.md``, ``iqm_curves.png``,
     ``performance_profiles.png``, ``per_task.md``, one ``curves_<task>.png`` per task and, when
     the runs have ``analysis.json``, ``smoothness.md`` to
-    ``out_dir`` (default: the sweep's folder); returns the Markdown table's path."""
+    ``out_dir`` (default: the sweep's folder); returns the Markdown table's path.
+
+    A method whose grid of (task, seed) has a run without a final evaluation is an error, unless
+    ``partial``: then it is left out of the interval statistics (``aggregate.md`` names it) and
+    kept in the per-task table and figures."""
     from matplotlib.figure import Figure
     from matplotlib.ticker import EngFormatter
 
@@ -99,7 +112,16 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
     ax_c = fig_c.subplots()
     fig_p = Figure(figsize=(6, 4))
     ax_p = fig_p.subplots()
+    unfinished = []
+    for method in methods:
+        if missing := _missing_runs(rows, method):
+            if not partial:
+                raise ValueError(f"{method}: no final success for (task, seed) {missing[:5]}"
+                                 f"{' ...' if len(missing) > 5 else ''}; finish the sweep first (or --partial)")
+            unfinished.append(method)
     for index, method in enumerate(methods):
+        if method in unfinished:
+            continue
         success, tasks = final_scores(rows, method, "success")
         returns, _ = final_scores(rows, method, "return")
         s_ci = stratified_bootstrap(success, num_resamples=num_resamples, generator=gen)
@@ -134,6 +156,9 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
         out_dir.mkdir(parents=True, exist_ok=True)
         fig.savefig(out_dir / name, dpi=80)
     write_text_atomic("\n".join(csv_rows) + "\n", out_dir / "aggregate.csv")
+    if unfinished:
+        table += ["", "Left out of the statistics above (without a finished run for every task and seed): "
+                  + ", ".join(f"{m} ({len(_missing_runs(rows, m))} runs to go)" for m in unfinished) + "."]
     if single_seed:
         table += ["", "One run per task: the stratified interval has no width there; the interval with the "
                   "tasks resampled too is the uncertainty over the choice of tasks."]

@@ -42,7 +42,7 @@ from torchrl_tce.trainers.checkpoint import write_text_atomic
 from torchrl_tce.trainers.config import ConfigError, load_config
 from torchrl_tce.trainers.plotting import read_history
 
-__all__ = ["RunSpec", "SweepConfig", "load_sweep", "plan_runs", "run_sweep"]
+__all__ = ["RunSpec", "SweepConfig", "load_sweep", "plan_runs", "run_sweep", "write_finished_tables"]
 
 # wall_s: this sweep's process time for the run (0 when skipped); train_s: the run's own training
 # time from its final_eval.json, summed over every piece it was trained in
@@ -229,6 +229,14 @@ def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
             history_rows.append({"config": row["config"], "task": row["task"], "seed": row["seed"], **entry})
     histories = write_text_atomic(_csv(history_rows, fields), sweep.root / "histories.csv")
     return results, histories
+
+
+def write_finished_tables(sweep: SweepConfig) -> tuple[list[dict], Path, Path]:
+    """The tables of the runs finished so far, without training: for a sweep spread over
+    sessions or machines, and for :func:`~torchrl_tce.experiments.aggregate.aggregate_sweep`
+    with ``partial=True`` in between."""
+    rows = [_result(run, "finished", 0.0) for run in plan_runs(sweep) if run.finished]
+    return rows, *write_tables(sweep, rows)
 
 
 def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
