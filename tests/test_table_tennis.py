@@ -245,12 +245,14 @@ def test_a_learned_timing_outside_its_bounds_is_an_invalid_trajectory() -> None:
 
 def test_bbrl_learns_its_timing_into_the_bounds(tmp_path) -> None:
     """BBRL with a learned duration and delay (initially far below their bounds, so every
-    trajectory is rejected): the penalty moves the mean timing into the bounds."""
+    trajectory is rejected): the penalty moves the mean timing into the bounds. Over 18
+    iterations the violation fell to 0.04-0.15 of its start in seeds 0-9 (over 12, seed 0 kept
+    0.46)."""
     from torchrl_tce.trainers import TCETrainer, load_config
 
     cfg = load_config("configs/bbrl_cov_table_tennis_learned_timing.yaml", [
         f"log.out_dir={tmp_path}", "log.progress_bar=false", "log.logger=none", "env.num_workers=0",
-        "train.episodes_per_iter=32", "train.total_env_steps=115200", "policy.epochs=20",
+        "train.episodes_per_iter=32", "train.total_env_steps=172800", "policy.epochs=20",
         "critic.epochs=10", "projection.eps_mean=0.5", "policy.lr=1e-3", "policy.init_std=0.3", "eval.every_iters=0", "eval.final_episodes=0"])
     trainer = TCETrainer(cfg)  # the episodic trainer runs BBRL too
     env = make_env("table_tennis_rnd_init", seed=3)
@@ -264,7 +266,7 @@ def test_bbrl_learns_its_timing_into_the_bounds(tmp_path) -> None:
     before = mean_violation()
     history = trainer.train()
     assert before > 0.8  # tau and delay start near 0: below 0.8 and 0.05
-    assert mean_violation() < 0.4 * before
+    assert mean_violation() < 0.3 * before
     assert history[-1]["train_return"] > history[0]["train_return"] + 1.0
 
 
