@@ -88,9 +88,9 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
     the runs have ``analysis.json``, ``smoothness.md`` to
     ``out_dir`` (default: the sweep's folder); returns the Markdown table's path.
 
-    A method whose grid of (task, seed) has a run without a final evaluation is an error, unless
-    ``partial``: then it is left out of the interval statistics (``aggregate.md`` names it) and
-    kept in the per-task table and figures."""
+    A method without a final success for every task of the table and each of its seeds is an
+    error, unless ``partial``: then it is left out of the interval statistics (``aggregate.md``
+    names it) and kept in the per-task table and figures."""
     from matplotlib.figure import Figure
     from matplotlib.ticker import EngFormatter
 
