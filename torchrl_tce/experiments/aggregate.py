@@ -71,9 +71,8 @@ def curve_scores(histories: list[dict], method: str, key: str = "eval_success") 
 def _missing_runs(rows: list[dict], method: str) -> list[tuple[str, str]]:
     """The (task, seed) pairs without a final success among every task of the sweep and the
     seeds ``method`` has run (methods may run different numbers of seeds, not different tasks)."""
-    mine = [r for r in rows if r["config"] == method]
-    seeds = sorted({r["seed"] for r in mine}, key=int)
-    done = {(r["task"], r["seed"]) for r in mine if _number(r.get("success")) is not None}
+    _, seeds = _grid(rows, method)
+    done = {(r["task"], r["seed"]) for r in rows if r["config"] == method and _number(r.get("success")) is not None}
     return [(t, s) for t in sorted({r["task"] for r in rows}) for s in seeds if (t, s) not in done]
 
 
@@ -112,13 +111,13 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
     ax_c = fig_c.subplots()
     fig_p = Figure(figsize=(6, 4))
     ax_p = fig_p.subplots()
-    unfinished = []
+    unfinished = {}  # method -> its runs to go
     for method in methods:
         if missing := _missing_runs(rows, method):
             if not partial:
                 raise ValueError(f"{method}: no final success for (task, seed) {missing[:5]}"
                                  f"{' ...' if len(missing) > 5 else ''}; finish the sweep first (or --partial)")
-            unfinished.append(method)
+            unfinished[method] = len(missing)
     for index, method in enumerate(methods):
         if method in unfinished:
             continue
@@ -158,7 +157,7 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
     write_text_atomic("\n".join(csv_rows) + "\n", out_dir / "aggregate.csv")
     if unfinished:
         table += ["", "Left out of the statistics above (without a finished run for every task and seed): "
-                  + ", ".join(f"{m} ({len(_missing_runs(rows, m))} runs to go)" for m in unfinished) + "."]
+                  + ", ".join(f"{m} ({n} runs to go)" for m, n in unfinished.items()) + "."]
     if single_seed:
         table += ["", "One run per task: the stratified interval has no width there; the interval with the "
                   "tasks resampled too is the uncertainty over the choice of tasks."]
