@@ -222,7 +222,7 @@ def test_a_partial_aggregate_leaves_unfinished_methods_out_of_the_statistics(tmp
     brute = trim_mean(methods["done"].reshape(-1).numpy(), 0.25)
     assert float(table["done"]["iqm_success"]) == pytest.approx(float(brute), rel=1e-6)
     text = (tmp_path / "sweep" / "aggregate.md").read_text()
-    assert "half (3 runs to go)" in text
+    assert "half (3 without a final evaluation)" in text
     per_task = (tmp_path / "sweep" / "per_task.md").read_text().splitlines()
     half = methods["half"][:, 0]
     assert per_task[2].endswith(f"| {float(half.mean()):.2f} [{float(half.min()):.2f}, {float(half.max()):.2f}] "
@@ -233,22 +233,30 @@ def test_a_partial_aggregate_leaves_unfinished_methods_out_of_the_statistics(tmp
 def test_tables_of_the_finished_runs_without_training(tmp_path, capsys):
     import json
 
+    from torchrl_tce.aggregate import main as aggregate_main
+
     path = write_sweep(tmp_path, seeds=[0, 1])
     sweep = load_sweep(path)
     done, pending = plan_runs(sweep)
     done.run_dir.mkdir(parents=True)
+    pending.run_dir.mkdir(parents=True)  # a run killed half-way: its partial curve stays out of the tables
+    (pending.run_dir / "history.csv").write_text("iteration,env_steps,eval_success\n1,400,0.75\n")
     (done.run_dir / "history.csv").write_text("iteration,env_steps,eval_success\n1,400,0.25\n2,800,0.5\n")
     (done.run_dir / "final_eval.json").write_text(json.dumps(
         {"env": "toy/point_mass", "algorithm": "tce", "seed": 0, "env_steps": 800, "iteration": 2, "episodes": 4,
          "eval_seed": 777, "train_seconds": 12.5, "success": 0.5, "return": -3.0}))
     assert sweep_main(["--config", str(path), "--tables"]) == 0
     assert "1 of 2 runs finished" in capsys.readouterr().out
-    assert not pending.run_dir.exists()  # nothing was trained
+    assert not (pending.run_dir / "final_eval.json").exists()  # nothing was trained
     with open(sweep.root / "results.csv", newline="") as handle:
-        (row,) = list(csv.DictReader(handle))
-    assert (row["seed"], float(row["success"]), float(row["train_s"])) == ("0", 0.5, 12.5)
+        row, planned = list(csv.DictReader(handle))  # every planned run has its row
+    assert (row["seed"], row["status"], float(row["success"]), float(row["train_s"])) == ("0", "finished", 0.5, 12.5)
+    assert (planned["seed"], planned["status"], planned["success"]) == ("1", "unfinished", "")
     with open(sweep.root / "histories.csv", newline="") as handle:
         assert [float(r["eval_success"]) for r in csv.DictReader(handle)] == [0.25, 0.5]
+    # the aggregate counts what is left of the grid, seeds not yet run included
+    assert aggregate_main([str(sweep.root), "--resamples", "100", "--partial"]) == 0
+    assert "(1 without a final evaluation)" in (sweep.root / "aggregate.md").read_text()
 
 
 def test_sweep_analyzes_its_runs_into_a_smoothness_table(tmp_path):

@@ -20,7 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", required=True, help="sweep file (YAML)")
     parser.add_argument("--dry-run", action="store_true", help="list the runs and their state only")
     parser.add_argument("--tables", action="store_true",
-                        help="write results.csv and histories.csv of the finished runs only (no training)")
+                        help="write results.csv and histories.csv of the runs finished so far (no training; "
+                             "an unfinished run has a row without results)")
     args = parser.parse_args(argv)
     try:
         sweep = load_sweep(args.config)

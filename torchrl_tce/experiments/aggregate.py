@@ -70,7 +70,9 @@ def curve_scores(histories: list[dict], method: str, key: str = "eval_success") 
 
 def _missing_runs(rows: list[dict], method: str) -> list[tuple[str, str]]:
     """The (task, seed) pairs without a final success among every task of the sweep and the
-    seeds ``method`` has run (methods may run different numbers of seeds, not different tasks)."""
+    seeds ``method`` has rows for (methods may run different numbers of seeds, not different
+    tasks). ``sweep --tables`` writes a row for every planned run, so this is what is left of
+    the grid; a table of finished runs only can name only the seeds a method has finished."""
     _, seeds = _grid(rows, method)
     done = {(r["task"], r["seed"]) for r in rows if r["config"] == method and _number(r.get("success")) is not None}
     return [(t, s) for t in sorted({r["task"] for r in rows}) for s in seeds if (t, s) not in done]
@@ -111,7 +113,7 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
     ax_c = fig_c.subplots()
     fig_p = Figure(figsize=(6, 4))
     ax_p = fig_p.subplots()
-    unfinished = {}  # method -> its runs to go
+    unfinished = {}  # method -> how many of its (task, seed) pairs lack a final success
     for method in methods:
         if missing := _missing_runs(rows, method):
             if not partial:
@@ -150,14 +152,15 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
              ylim=(-0.02, 1.02))
     for fig, ax, name in ((fig_c, ax_c, "iqm_curves.png"), (fig_p, ax_p, "performance_profiles.png")):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize="small")
+        if ax.get_legend_handles_labels()[0]:  # empty while no method has finished its grid
+            ax.legend(fontsize="small")
         fig.tight_layout()
         out_dir.mkdir(parents=True, exist_ok=True)
         fig.savefig(out_dir / name, dpi=80)
     write_text_atomic("\n".join(csv_rows) + "\n", out_dir / "aggregate.csv")
     if unfinished:
         table += ["", "Left out of the statistics above (without a finished run for every task and seed): "
-                  + ", ".join(f"{m} ({n} runs to go)" for m, n in unfinished.items()) + "."]
+                  + ", ".join(f"{m} ({n} without a final evaluation)" for m, n in unfinished.items()) + "."]
     if single_seed:
         table += ["", "One run per task: the stratified interval has no width there; the interval with the "
                   "tasks resampled too is the uncertainty over the choice of tasks."]
@@ -174,17 +177,20 @@ def aggregate_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None, nu
 
 def smoothness_table(rows: list[dict], methods: list[str]) -> str | None:
     """A Markdown table of the smoothness metrics per method, each the mean over the method's
-    runs of their ``analysis.json`` (``python -m torchrl_tce.analyze``); None if a run has none."""
+    finished runs of their ``analysis.json`` (``python -m torchrl_tce.analyze``); None if a
+    finished run has none."""
     lines = []
     for method in methods:
         results = []
         for row in rows:
-            if row["config"] != method:
+            if row["config"] != method or _number(row.get("success")) is None:
                 continue
             path = Path(row["run_dir"]) / "analysis.json"
             if not path.is_file():
                 return None
             results.append(json.loads(path.read_text()))
+        if not results:
+            continue
         keys = list(results[0]["smoothness"])
         if not lines:
             lines = ["| method | runs | " + " | ".join(keys) + " | mean lag-1 action correlation |",

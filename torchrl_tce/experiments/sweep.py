@@ -213,14 +213,15 @@ def _csv(rows: list[dict], fields: list[str]) -> str:
 
 def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
     """``results.csv`` (one row per run) and ``histories.csv`` (every history row of every run
-    with its config, task and seed), both written atomically."""
+    with a final evaluation, with its config, task and seed), both written atomically. A run
+    without one keeps its row (no success) but not its partial curve."""
     fields = list(RESULT_FIELDS)  # then the task metrics of the final evaluations (e.g. max_height)
     fields += sorted({key for row in rows for key in row} - set(fields))
     results = write_text_atomic(_csv(rows, fields), sweep.root / "results.csv")
     history_rows, fields = [], ["config", "task", "seed"]
     for row in rows:
         path = Path(row["run_dir"]) / "history.csv"
-        if not path.is_file():
+        if row.get("success") is None or not path.is_file():
             continue
         for entry in read_history(path):
             for key in entry:
@@ -234,9 +235,11 @@ def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
 def write_finished_tables(sweep: SweepConfig) -> tuple[list[dict], Path, Path]:
     """The tables of the runs finished so far, without training: for a sweep spread over
     sessions or machines, and for :func:`~torchrl_tce.experiments.aggregate.aggregate_sweep`
-    with ``partial=True`` in between."""
-    rows = [_result(run, "finished", 0.0) for run in plan_runs(sweep) if run.finished]
-    return rows, *write_tables(sweep, rows)
+    with ``partial=True`` in between. Every planned run has its row, so the aggregate counts
+    what is left of the grid; an unfinished one is ``unfinished`` (no success, no curve).
+    Returns the finished runs' rows and the two tables' paths."""
+    rows = [_result(run, "finished" if run.finished else "unfinished", 0.0) for run in plan_runs(sweep)]
+    return [row for row in rows if row["status"] == "finished"], *write_tables(sweep, rows)
 
 
 def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
