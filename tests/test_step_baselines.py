@@ -24,6 +24,7 @@ from torchrl_tce.trainers import (
 )
 from torchrl_tce.trainers.config import obs_normalization_rule
 from torchrl_tce.trainers.interaction import StepInteraction
+from torchrl_tce.trainers.ppo import ADAPT_BAND, ADAPT_RANGE, ADAPT_STEP, STOP_MARGIN, policy_kl
 
 PPO = "configs/ppo_point_mass.yaml"
 
@@ -188,13 +189,16 @@ def test_trpl_needs_a_diagonal_projection(tmp_path):
     ("step.clip_epsilon=1.0", "step.clip_epsilon"),
     ("step.noise_beta=3", "step.noise_beta"),
     ("step.gamma=0", "step.gamma"),
+    ("step.target_kl=0", "step.target_kl"),
+    ("step.target_kl=.nan", "step.target_kl"),
+    ("algorithm=trpl step.target_kl=0.01", "step.target_kl"),
     ("algorithm=ppo2", "algorithm"),
 ])
 def test_step_config_errors_name_the_field(tmp_path, override, field):
     from torchrl_tce.trainers import ConfigError
 
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        config("ppo", tmp_path, override)
+        config("ppo", tmp_path, *override.split())
 
 
 def test_observation_normalization_is_on_policy_only(tmp_path):
@@ -239,6 +243,100 @@ def test_gsde_draws_one_noise_matrix_per_episode(tmp_path):
     scored = td.clone()
     parts.loss.actor_network.get_dist(scored)
     assert torch.equal(scored["action"], td["action"])
+
+
+# ---------------------------------------------------------------- KL-bounded epochs
+
+
+def gaussian_kl(loc, scale, old_loc, old_scale) -> torch.Tensor:
+    """KL(N || N_old) of diagonal Gaussians, summed over the action, per state."""
+    var, old_var = scale.pow(2), old_scale.pow(2)
+    return (torch.log(old_scale / scale) + (var + (loc - old_loc).pow(2)) / (2 * old_var) - 0.5).sum(-1)
+
+
+@pytest.mark.parametrize("name, size", [("ppo", 0.05), ("gsde", 0.01)])  # gSDE's std is smaller
+def test_policy_kl_is_the_kl_from_the_collecting_policy(tmp_path, name, size):
+    """The KL the bound reads: zero for the collecting policy; after a change of the weights,
+    the mean over states of the closed-form KL of the Gaussians the loss scores actions by."""
+    cfg = config(name, tmp_path)
+    interaction = StepInteraction(cfg)
+    env = make_step_training_env(cfg.env.name, seed=0, gsde_dims=interaction.gsde_dims,
+                                 **dict(cfg.env.task_kwargs))
+    parts = make_on_policy_step(cfg, env=env)
+    batch = collected(parts, env, steps=20 * interaction.horizon)
+    assert policy_kl(parts.actor, batch) < 1e-9
+    torch.manual_seed(1)
+    with torch.no_grad():  # move the mean and the spread
+        for param in parts.actor.parameters():
+            param.add_(size * torch.randn_like(param))
+        new = parts.actor.get_dist_params(batch.clone())
+    exact = gaussian_kl(new["loc"], new["scale"], batch["loc"], batch["scale"])
+    kl = policy_kl(parts.actor, batch)
+    assert 0.02 < kl < 0.5  # a change the bound would act on
+    assert abs(kl - float(exact.mean())) < 1e-5 * kl
+    # those (loc, scale) are the distribution the loss scores: its log-prob of the stored actions
+    with torch.no_grad():
+        scored = parts.actor.get_dist(batch.clone()).log_prob(batch["action"])
+    torch.testing.assert_close(scored, normal_log_prob(new["loc"], new["scale"], batch["action"]))
+
+
+def one_update(tmp_path, *overrides):
+    # a clip range so wide that only the KL bound keeps the update near the collecting policy
+    trainer = OnPolicyStepTrainer(config("ppo", tmp_path, "step.clip_epsilon=0.9", *overrides))
+    collector = trainer._make_collector()
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    torch.manual_seed(3)
+    stats = trainer.update(trainer.to_learner(batch))
+    return trainer, stats, trainer.to_learner(batch).reshape(-1)
+
+
+def test_target_kl_stops_the_epochs(tmp_path):
+    """A tight bound ends the update after the first step (the first minibatch is scored by
+    the collecting policy itself, KL 0); a loose one runs every epoch and gives the very same
+    weights as no bound; a moderate one stops part-way, once the KL passes 1.5 x target."""
+    steps_all = 10 * 1000 // 100  # epochs x minibatches of the point mass config
+    free, stats, flat = one_update(tmp_path / "free")
+    assert stats["update_steps"] == steps_all and "kl_update" not in stats
+    loose, stats, _ = one_update(tmp_path / "loose", "step.target_kl=1e9")
+    assert stats["update_steps"] == steps_all and stats["kl_update"] > 0
+    for (key, a), b in zip(free.policy.state_dict().items(), loose.policy.state_dict().values()):
+        assert torch.equal(a, b), key
+    _, stats, _ = one_update(tmp_path / "tight", "step.target_kl=1e-12")
+    assert stats["update_steps"] == 1 and stats["kl_update"] > STOP_MARGIN * 1e-12
+    target = 0.003
+    bounded, stats, _ = one_update(tmp_path / "moderate", f"step.target_kl={target}")
+    assert 1 < stats["update_steps"] < steps_all
+    assert stats["kl_update"] > STOP_MARGIN * target
+    # on the whole batch the bounded policy ends near the target, the unbounded one far beyond
+    assert policy_kl(bounded.parts.actor, flat) < 2 * target < 5 * target < policy_kl(free.parts.actor, flat)
+
+
+def test_target_kl_adapt_scales_the_policy_lr(tmp_path):
+    """Mode adapt keeps every step; each minibatch's KL moves the policy's lr by 1.5 (down
+    above 2 x target, up below half of it), the critic's lr stays on its schedule, and the
+    factor is saved with the checkpoint."""
+    steps_all = 10 * 1000 // 100
+    lr = 3e-4  # the point mass config's policy and critic lr
+    trainer, stats, flat = one_update(tmp_path / "tiny", "step.target_kl=1e-9", "step.target_kl_mode=adapt")
+    assert stats["update_steps"] == steps_all
+    # every minibatch but the first (KL 0: up) is far above the target: down to the floor
+    assert trainer.kl_lr_factor == ADAPT_RANGE[0]
+    assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(lr * ADAPT_RANGE[0])
+    assert trainer.optimizer.param_groups[1]["lr"] == pytest.approx(lr)
+    trainer, _, _ = one_update(tmp_path / "huge", "step.target_kl=1e9", "step.target_kl_mode=adapt")
+    assert trainer.kl_lr_factor == ADAPT_RANGE[1]
+    # the rule, from a factor of 1: down by 1.5 above 2 x target, up below half, else kept
+    target = trainer.cfg.step.target_kl
+    for kl, factor in [(1.1 * ADAPT_BAND * target, 1 / ADAPT_STEP), (target / (1.1 * ADAPT_BAND), ADAPT_STEP),
+                       (target, 1.0), (0.95 * ADAPT_BAND * target, 1.0), (1.05 * target / ADAPT_BAND, 1.0)]:
+        trainer.kl_lr_factor = 1.0
+        assert trainer._within_kl_bound(kl)
+        assert trainer.kl_lr_factor == pytest.approx(factor)
+        assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(lr * factor)
+    assert trainer.state_dict()["kl_lr_factor"] == trainer.kl_lr_factor
 
 
 # ---------------------------------------------------------------- trainer

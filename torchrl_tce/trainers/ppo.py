@@ -13,16 +13,34 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.modules import ProbabilisticActor
 
+from torchrl_tce.projections import kl_divergence
 from torchrl_tce.trainers.base import COLLECT_DTYPE, Trainer, linear_lr_factor, torch_threads
 from torchrl_tce.trainers.builder_step import make_on_policy_step
 from torchrl_tce.trainers.config import RunConfig
 
-__all__ = ["OnPolicyStepTrainer"]
+__all__ = ["OnPolicyStepTrainer", "policy_kl"]
 
 LOSS_STATS = ("loss_objective", "loss_critic", "loss_trust_region", "loss_entropy", "entropy",
               "kl_approx", "clip_fraction", "ratio_mean", "explained_variance", "kl_mean_before",
               "kl_cov_before", "frac_mean_projected", "frac_cov_projected")
+
+# step.target_kl: "stop" ends an update once a minibatch's KL passes 1.5 x target; "adapt"
+# divides the policy's learning rate by 1.5 above 2 x target and multiplies it by 1.5 below
+# target / 2, within [1e-2, 1e1] x its schedule
+STOP_MARGIN = 1.5
+ADAPT_BAND, ADAPT_STEP, ADAPT_RANGE = 2.0, 1.5, (1e-2, 1e1)
+
+
+@torch.no_grad()
+def policy_kl(actor: ProbabilisticActor, batch: TensorDictBase, loc_key="loc", scale_key="scale") -> float:
+    """Mean over ``batch`` of ``KL(pi || pi_old)`` between the actor's diagonal Gaussian and
+    the collecting policy's, whose ``loc`` / ``scale`` the batch holds (closed form, the
+    projections' :func:`~torchrl_tce.projections.kl_divergence`)."""
+    new = actor.get_dist_params(batch.clone(False))
+    kl = kl_divergence(new[loc_key], new[scale_key], batch[loc_key], batch[scale_key], diagonal=True)
+    return float(kl.mean())
 
 
 class OnPolicyStepTrainer(Trainer):
@@ -36,9 +54,16 @@ class OnPolicyStepTrainer(Trainer):
     ``train.lr_final_factor``. The observation statistics (``step.normalize_obs``) start from
     random-action episodes and are updated after the epochs, so a batch is learnt with the
     statistics it was collected with; the collectors get them with the weights.
+
+    With ``step.target_kl`` (ppo, gsde), before each gradient step the KL from the collecting
+    policy is measured on the minibatch (:func:`policy_kl`): ``step.target_kl_mode: stop``
+    ends the update once it passes ``1.5 x target_kl``; ``adapt`` keeps every step and scales
+    the policy's learning rate instead (/1.5 above ``2 x target_kl``, x1.5 below half of it,
+    kept across updates and checkpoints). ``update_steps`` logs the gradient steps an update
+    took, ``kl_update`` the last minibatch's KL.
     """
 
-    stat_fields = [*LOSS_STATS, "policy_lr"]
+    stat_fields = [*LOSS_STATS, "update_steps", "kl_update", "policy_lr"]
 
     def __init__(self, cfg: RunConfig) -> None:
         super().__init__(cfg)
@@ -61,6 +86,7 @@ class OnPolicyStepTrainer(Trainer):
             storage=LazyTensorStorage(self.steps_per_iter, device=self.device),
             sampler=SamplerWithoutReplacement(), batch_size=cfg.step.minibatch_size,
         )
+        self.kl_lr_factor = 1.0  # target_kl_mode adapt: the policy lr over its schedule
         self._learner_threads = torch.get_num_threads()
         if self.obs_norm is not None:
             self._init_obs_stats()
@@ -80,7 +106,7 @@ class OnPolicyStepTrainer(Trainer):
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "policy": self.policy.state_dict(),
                 "critic": self.parts.critic.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict()}
+                "scheduler": self.scheduler.state_dict(), "kl_lr_factor": self.kl_lr_factor}
 
     def _restore(self, state: dict[str, Any]) -> None:
         super()._restore(state)
@@ -88,6 +114,7 @@ class OnPolicyStepTrainer(Trainer):
         self.parts.critic.load_state_dict(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        self.kl_lr_factor = state.get("kl_lr_factor", 1.0)
         self._sync_collect_policy()
 
     # ------------------------------------------------------------ update
@@ -110,24 +137,54 @@ class OnPolicyStepTrainer(Trainer):
         flat = batch.reshape(-1)
         self.buffer.empty()
         self.buffer.extend(flat)
-        out = None
+        out, steps, kl = None, 0, None
         for _ in range(self.cfg.step.epochs):
             for minibatch in self.buffer:
+                if self.cfg.step.target_kl is not None:
+                    kl = policy_kl(self.parts.actor, minibatch)
+                    if not self._within_kl_bound(kl):
+                        break
                 out = self.loss(minibatch)
                 self.optimizer.zero_grad(set_to_none=True)
                 self._total(out).backward()
                 if self.cfg.train.max_grad_norm is not None:
                     nn.utils.clip_grad_norm_(self.params, self.cfg.train.max_grad_norm)
                 self.optimizer.step()
+                steps += 1
+            else:
+                continue
+            break  # stopped by the KL bound
         self.scheduler.step()
+        self._scale_policy_lr()
         if self.obs_norm is not None:
             self.obs_norm.update(flat["observation"])
+        stats = {"update_steps": float(steps)}
+        if kl is not None:
+            stats["kl_update"] = kl
         if out is None:
-            return {}
-        stats = {key: float(out[key].detach()) for key in LOSS_STATS if key in out.keys()}
+            return stats
+        stats.update({key: float(out[key].detach()) for key in LOSS_STATS if key in out.keys()})
         if "mean_ratio" in out.keys():  # ClipPPOLoss's name for the column TRPL and TCE write
             stats["ratio_mean"] = float(out["mean_ratio"].detach())
         return stats
+
+    def _within_kl_bound(self, kl: float) -> bool:
+        """Whether the update goes on at this KL (mode stop); mode adapt always goes on, with
+        the policy's learning rate scaled by the KL."""
+        target, st = self.cfg.step.target_kl, self.cfg.step
+        if st.target_kl_mode == "stop":
+            return kl <= STOP_MARGIN * target
+        low, high = ADAPT_RANGE
+        if kl > ADAPT_BAND * target:
+            self.kl_lr_factor = max(low, self.kl_lr_factor / ADAPT_STEP)
+        elif kl < target / ADAPT_BAND:
+            self.kl_lr_factor = min(high, self.kl_lr_factor * ADAPT_STEP)
+        self._scale_policy_lr()
+        return True
+
+    def _scale_policy_lr(self) -> None:
+        """The policy's learning rate: its schedule's value times :attr:`kl_lr_factor`."""
+        self.optimizer.param_groups[0]["lr"] = self.scheduler.get_last_lr()[0] * self.kl_lr_factor
 
     def update_from_batch(self, batch: TensorDictBase, collector) -> dict[str, float]:
         with torch_threads(self._learner_threads):
