@@ -24,7 +24,7 @@ from torchrl_tce.trainers import (
 )
 from torchrl_tce.trainers.config import obs_normalization_rule
 from torchrl_tce.trainers.interaction import StepInteraction
-from torchrl_tce.trainers.ppo import ADAPT_BAND, ADAPT_RANGE, ADAPT_STEP, STOP_MARGIN, policy_kl
+from torchrl_tce.trainers.ppo import STOP_MARGIN, policy_kl
 
 PPO = "configs/ppo_point_mass.yaml"
 
@@ -312,31 +312,6 @@ def test_target_kl_stops_the_epochs(tmp_path):
     assert stats["kl_update"] > STOP_MARGIN * target
     # on the whole batch the bounded policy ends near the target, the unbounded one far beyond
     assert policy_kl(bounded.parts.actor, flat) < 2 * target < 5 * target < policy_kl(free.parts.actor, flat)
-
-
-def test_target_kl_adapt_scales_the_policy_lr(tmp_path):
-    """Mode adapt keeps every step; each minibatch's KL moves the policy's lr by 1.5 (down
-    above 2 x target, up below half of it), the critic's lr stays on its schedule, and the
-    factor is saved with the checkpoint."""
-    steps_all = 10 * 1000 // 100
-    lr = 3e-4  # the point mass config's policy and critic lr
-    trainer, stats, flat = one_update(tmp_path / "tiny", "step.target_kl=1e-9", "step.target_kl_mode=adapt")
-    assert stats["update_steps"] == steps_all
-    # every minibatch but the first (KL 0: up) is far above the target: down to the floor
-    assert trainer.kl_lr_factor == ADAPT_RANGE[0]
-    assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(lr * ADAPT_RANGE[0])
-    assert trainer.optimizer.param_groups[1]["lr"] == pytest.approx(lr)
-    trainer, _, _ = one_update(tmp_path / "huge", "step.target_kl=1e9", "step.target_kl_mode=adapt")
-    assert trainer.kl_lr_factor == ADAPT_RANGE[1]
-    # the rule, from a factor of 1: down by 1.5 above 2 x target, up below half, else kept
-    target = trainer.cfg.step.target_kl
-    for kl, factor in [(1.1 * ADAPT_BAND * target, 1 / ADAPT_STEP), (target / (1.1 * ADAPT_BAND), ADAPT_STEP),
-                       (target, 1.0), (0.95 * ADAPT_BAND * target, 1.0), (1.05 * target / ADAPT_BAND, 1.0)]:
-        trainer.kl_lr_factor = 1.0
-        assert trainer._within_kl_bound(kl)
-        assert trainer.kl_lr_factor == pytest.approx(factor)
-        assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(lr * factor)
-    assert trainer.state_dict()["kl_lr_factor"] == trainer.kl_lr_factor
 
 
 # ---------------------------------------------------------------- trainer

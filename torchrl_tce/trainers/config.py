@@ -216,12 +216,9 @@ class StepConfig:
     clip_epsilon: float = 0.2  # ppo and gsde's ratio clipping (trpl projects instead)
     epochs: int = 10  # on-policy: passes over each batch
     minibatch_size: int = 64  # on-policy: transitions per gradient step
-    # ppo / gsde: a bound on the KL from the collecting policy, measured on each minibatch
-    # before its step; null: none. target_kl_mode "stop": the update ends once the KL passes
-    # 1.5 x target_kl; "adapt": the policy lr is divided by 1.5 above 2 x target_kl and
-    # multiplied by 1.5 below target_kl / 2 (within 0.01-10 x its schedule)
+    # ppo / gsde: the update ends once the KL from the collecting policy, measured on the
+    # next minibatch before its step, passes 1.5 x target_kl; null: every epoch runs
     target_kl: float | None = None
-    target_kl_mode: str = "stop"
     critic_coef: float = 0.5
     entropy_coef: float = 0.0
     normalize_advantage: bool = True
@@ -489,7 +486,6 @@ def _validate_step(cfg: RunConfig) -> None:
              "must be a positive number or null")
     _require(st.target_kl is None or cfg.algorithm in ("ppo", "gsde"), "step.target_kl",
              "applies to ppo and gsde (trpl bounds every step by its projection); set it to null")
-    _require(st.target_kl_mode in ("stop", "adapt"), "step.target_kl_mode", "must be 'stop' or 'adapt'")
     _require(st.critic_coef >= 0, "step.critic_coef", "must be >= 0")
     _require(st.entropy_coef >= 0, "step.entropy_coef", "must be >= 0")
     _require(not (st.normalize_obs and cfg.algorithm in ("sac", "pink")), "step.normalize_obs",

@@ -26,11 +26,8 @@ LOSS_STATS = ("loss_objective", "loss_critic", "loss_trust_region", "loss_entrop
               "kl_approx", "clip_fraction", "ratio_mean", "explained_variance", "kl_mean_before",
               "kl_cov_before", "frac_mean_projected", "frac_cov_projected")
 
-# step.target_kl: "stop" ends an update once a minibatch's KL passes 1.5 x target; "adapt"
-# divides the policy's learning rate by 1.5 above 2 x target and multiplies it by 1.5 below
-# target / 2, within [1e-2, 1e1] x its schedule
+# an update ends once a minibatch's KL from the collecting policy passes this x step.target_kl
 STOP_MARGIN = 1.5
-ADAPT_BAND, ADAPT_STEP, ADAPT_RANGE = 2.0, 1.5, (1e-2, 1e1)
 
 
 @torch.no_grad()
@@ -56,11 +53,9 @@ class OnPolicyStepTrainer(Trainer):
     statistics it was collected with; the collectors get them with the weights.
 
     With ``step.target_kl`` (ppo, gsde), before each gradient step the KL from the collecting
-    policy is measured on the minibatch (:func:`policy_kl`): ``step.target_kl_mode: stop``
-    ends the update once it passes ``1.5 x target_kl``; ``adapt`` keeps every step and scales
-    the policy's learning rate instead (/1.5 above ``2 x target_kl``, x1.5 below half of it,
-    kept across updates and checkpoints). ``update_steps`` logs the gradient steps an update
-    took, ``kl_update`` the last minibatch's KL.
+    policy is measured on the minibatch (:func:`policy_kl`), and the update ends once it
+    passes ``1.5 x target_kl``. ``update_steps`` logs the gradient steps an update took,
+    ``kl_update`` the last minibatch's KL.
     """
 
     stat_fields = [*LOSS_STATS, "update_steps", "kl_update", "policy_lr"]
@@ -86,7 +81,6 @@ class OnPolicyStepTrainer(Trainer):
             storage=LazyTensorStorage(self.steps_per_iter, device=self.device),
             sampler=SamplerWithoutReplacement(), batch_size=cfg.step.minibatch_size,
         )
-        self.kl_lr_factor = 1.0  # target_kl_mode adapt: the policy lr over its schedule
         self._learner_threads = torch.get_num_threads()
         if self.obs_norm is not None:
             self._init_obs_stats()
@@ -106,7 +100,7 @@ class OnPolicyStepTrainer(Trainer):
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "policy": self.policy.state_dict(),
                 "critic": self.parts.critic.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict(), "kl_lr_factor": self.kl_lr_factor}
+                "scheduler": self.scheduler.state_dict()}
 
     def _restore(self, state: dict[str, Any]) -> None:
         super()._restore(state)
@@ -114,7 +108,6 @@ class OnPolicyStepTrainer(Trainer):
         self.parts.critic.load_state_dict(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
-        self.kl_lr_factor = state.get("kl_lr_factor", 1.0)
         self._sync_collect_policy()
 
     # ------------------------------------------------------------ update
@@ -138,11 +131,12 @@ class OnPolicyStepTrainer(Trainer):
         self.buffer.empty()
         self.buffer.extend(flat)
         out, steps, kl = None, 0, None
+        target_kl = self.cfg.step.target_kl
         for _ in range(self.cfg.step.epochs):
             for minibatch in self.buffer:
-                if self.cfg.step.target_kl is not None:
+                if target_kl is not None:
                     kl = policy_kl(self.parts.actor, minibatch)
-                    if not self._within_kl_bound(kl):
+                    if kl > STOP_MARGIN * target_kl:
                         break
                 out = self.loss(minibatch)
                 self.optimizer.zero_grad(set_to_none=True)
@@ -155,7 +149,6 @@ class OnPolicyStepTrainer(Trainer):
                 continue
             break  # stopped by the KL bound
         self.scheduler.step()
-        self._scale_policy_lr()
         if self.obs_norm is not None:
             self.obs_norm.update(flat["observation"])
         stats = {"update_steps": float(steps)}
@@ -167,24 +160,6 @@ class OnPolicyStepTrainer(Trainer):
         if "mean_ratio" in out.keys():  # ClipPPOLoss's name for the column TRPL and TCE write
             stats["ratio_mean"] = float(out["mean_ratio"].detach())
         return stats
-
-    def _within_kl_bound(self, kl: float) -> bool:
-        """Whether the update goes on at this KL (mode stop); mode adapt always goes on, with
-        the policy's learning rate scaled by the KL."""
-        target, st = self.cfg.step.target_kl, self.cfg.step
-        if st.target_kl_mode == "stop":
-            return kl <= STOP_MARGIN * target
-        low, high = ADAPT_RANGE
-        if kl > ADAPT_BAND * target:
-            self.kl_lr_factor = max(low, self.kl_lr_factor / ADAPT_STEP)
-        elif kl < target / ADAPT_BAND:
-            self.kl_lr_factor = min(high, self.kl_lr_factor * ADAPT_STEP)
-        self._scale_policy_lr()
-        return True
-
-    def _scale_policy_lr(self) -> None:
-        """The policy's learning rate: its schedule's value times :attr:`kl_lr_factor`."""
-        self.optimizer.param_groups[0]["lr"] = self.scheduler.get_last_lr()[0] * self.kl_lr_factor
 
     def update_from_batch(self, batch: TensorDictBase, collector) -> dict[str, float]:
         with torch_threads(self._learner_threads):
