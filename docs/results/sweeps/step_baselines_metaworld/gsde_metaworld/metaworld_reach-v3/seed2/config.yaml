@@ -110,6 +110,7 @@ step:
   clip_epsilon: 0.2
   epochs: 10
   minibatch_size: 250
+  target_kl: 0.01
   critic_coef: 0.5
   entropy_coef: 0.0
   normalize_advantage: true
