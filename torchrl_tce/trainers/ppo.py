@@ -132,22 +132,19 @@ class OnPolicyStepTrainer(Trainer):
         self.buffer.extend(flat)
         out, steps, kl = None, 0, None
         target_kl = self.cfg.step.target_kl
-        for _ in range(self.cfg.step.epochs):
-            for minibatch in self.buffer:
-                if target_kl is not None:
-                    kl = policy_kl(self.parts.actor, minibatch)
-                    if kl > STOP_MARGIN * target_kl:
-                        break
-                out = self.loss(minibatch)
-                self.optimizer.zero_grad(set_to_none=True)
-                self._total(out).backward()
-                if self.cfg.train.max_grad_norm is not None:
-                    nn.utils.clip_grad_norm_(self.params, self.cfg.train.max_grad_norm)
-                self.optimizer.step()
-                steps += 1
-            else:
-                continue
-            break  # stopped by the KL bound
+        minibatches = (minibatch for _ in range(self.cfg.step.epochs) for minibatch in self.buffer)
+        for minibatch in minibatches:
+            if target_kl is not None:
+                kl = policy_kl(self.parts.actor, minibatch)
+                if kl > STOP_MARGIN * target_kl:
+                    break
+            out = self.loss(minibatch)
+            self.optimizer.zero_grad(set_to_none=True)
+            self._total(out).backward()
+            if self.cfg.train.max_grad_norm is not None:
+                nn.utils.clip_grad_norm_(self.params, self.cfg.train.max_grad_norm)
+            self.optimizer.step()
+            steps += 1
         self.scheduler.step()
         if self.obs_norm is not None:
             self.obs_norm.update(flat["observation"])
