@@ -11,5 +11,6 @@ step:
   # gSDE's std is far below PPO's (0.16 at the start, 0.075 late on reach, against PPO's 1.0
   # and 0.83), so a step of the mean weighs far more: without a bound 91% of an update's last
   # minibatch is clipped (reach, seed 0) and its success ends at 0.42-0.68; the update ends
-  # once a minibatch's KL passes 1.5 x 0.01 (docs/results/README.md, Meta-World sweep)
+  # once a minibatch's KL passes 1.5 x 0.01 (docs/results/README.md, Meta-World sweep);
+  # training the critic on after that stop (step.critic_after_kl_stop) did not help
   target_kl: 0.01

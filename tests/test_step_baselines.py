@@ -192,6 +192,7 @@ def test_trpl_needs_a_diagonal_projection(tmp_path):
     ("step.target_kl=0", "step.target_kl"),
     ("step.target_kl=.nan", "step.target_kl"),
     ("algorithm=trpl step.target_kl=0.01", "step.target_kl"),
+    ("step.critic_after_kl_stop=true", "step.critic_after_kl_stop"),
     ("algorithm=ppo2", "algorithm"),
 ])
 def test_step_config_errors_name_the_field(tmp_path, override, field):
@@ -289,8 +290,9 @@ def one_update(tmp_path, *overrides):
     finally:
         collector.shutdown()
     torch.manual_seed(3)
-    stats = trainer.update(trainer.to_learner(batch))
-    return trainer, stats, trainer.to_learner(batch).reshape(-1)
+    learnt = trainer.to_learner(batch)
+    stats = trainer.update(learnt)  # writes the batch's GAE targets into it
+    return trainer, stats, learnt.reshape(-1)
 
 
 def test_target_kl_stops_the_epochs(tmp_path):
@@ -305,7 +307,7 @@ def test_target_kl_stops_the_epochs(tmp_path):
     for (key, a), b in zip(free.policy.state_dict().items(), loose.policy.state_dict().values()):
         assert torch.equal(a, b), key
     _, stats, _ = one_update(tmp_path / "tight", "step.target_kl=1e-12")
-    assert stats["update_steps"] == 1 and stats["kl_update"] > STOP_MARGIN * 1e-12
+    assert stats["update_steps"] == stats["critic_steps"] == 1 and stats["kl_update"] > STOP_MARGIN * 1e-12
     target = 0.003
     bounded, stats, _ = one_update(tmp_path / "moderate", f"step.target_kl={target}")
     assert 1 < stats["update_steps"] < steps_all
@@ -313,6 +315,31 @@ def test_target_kl_stops_the_epochs(tmp_path):
     # on the whole batch the bounded policy ends near the target, the unbounded one far beyond
     assert policy_kl(bounded.parts.actor, flat) < 2 * target < 5 * target < policy_kl(free.parts.actor, flat)
 
+
+
+def test_critic_trains_on_after_the_policys_kl_stop(tmp_path):
+    """With ``critic_after_kl_stop`` a tight bound still ends the policy's steps
+    after the first while the critic takes every step: the actor is bitwise the one of the
+    update that stopped there, the critic bitwise the one of the update without a bound (the
+    two networks share no weights; no gradient clipping, which would couple them)."""
+    steps_all = 10 * 1000 // 100
+    free, stats_free, flat = one_update(tmp_path / "free", "train.max_grad_norm=null")
+    stopped, stats_stopped, _ = one_update(tmp_path / "stop", "train.max_grad_norm=null", "step.target_kl=1e-12")
+    trained, stats, _ = one_update(tmp_path / "on", "train.max_grad_norm=null", "step.target_kl=1e-12",
+                                   "step.critic_after_kl_stop=true")
+    assert stats["update_steps"] == 1 and stats["critic_steps"] == steps_all
+    for (key, a), b in zip(stopped.parts.actor.state_dict().items(), trained.parts.actor.state_dict().values()):
+        assert torch.equal(a, b), key
+    for (key, a), b in zip(free.parts.critic.state_dict().items(), trained.parts.critic.state_dict().values()):
+        assert torch.equal(a, b), key
+    assert stats["explained_variance"] == stats_free["explained_variance"] != stats_stopped["explained_variance"]
+
+    def value_error(trainer):
+        with torch.no_grad():
+            values = trainer.parts.critic(flat.clone(False))["state_value"]
+        return float(((values - flat["value_target"]) ** 2).mean())
+
+    assert value_error(trained) < value_error(stopped)
 
 # ---------------------------------------------------------------- trainer
 

@@ -216,9 +216,12 @@ class StepConfig:
     clip_epsilon: float = 0.2  # ppo and gsde's ratio clipping (trpl projects instead)
     epochs: int = 10  # on-policy: passes over each batch
     minibatch_size: int = 64  # on-policy: transitions per gradient step
-    # ppo / gsde: the update ends once the KL from the collecting policy, measured on the
-    # next minibatch before its step, passes 1.5 x target_kl; null: every epoch runs
+    # ppo / gsde: the policy's steps end once the KL from the collecting policy, measured on
+    # the next minibatch before its step, passes 1.5 x target_kl; null: every epoch runs
     target_kl: float | None = None
+    # true: after that stop the remaining minibatches train the critic alone (its loss only);
+    # false: the whole update ends there, the critic's steps with the policy's (as elsewhere)
+    critic_after_kl_stop: bool = False
     critic_coef: float = 0.5
     entropy_coef: float = 0.0
     normalize_advantage: bool = True
@@ -486,6 +489,8 @@ def _validate_step(cfg: RunConfig) -> None:
              "must be a positive number or null")
     _require(st.target_kl is None or cfg.algorithm in ("ppo", "gsde"), "step.target_kl",
              "applies to ppo and gsde (trpl bounds every step by its projection); set it to null")
+    _require(not st.critic_after_kl_stop or st.target_kl is not None, "step.critic_after_kl_stop",
+             "acts on the stop of step.target_kl, which is null; set a target_kl or leave this false")
     _require(st.critic_coef >= 0, "step.critic_coef", "must be >= 0")
     _require(st.entropy_coef >= 0, "step.entropy_coef", "must be >= 0")
     _require(not (st.normalize_obs and cfg.algorithm in ("sac", "pink")), "step.normalize_obs",

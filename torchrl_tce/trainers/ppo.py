@@ -26,7 +26,7 @@ LOSS_STATS = ("loss_objective", "loss_critic", "loss_trust_region", "loss_entrop
               "kl_approx", "clip_fraction", "ratio_mean", "explained_variance", "kl_mean_before",
               "kl_cov_before", "frac_mean_projected", "frac_cov_projected")
 
-# an update ends once a minibatch's KL from the collecting policy passes this x step.target_kl
+# the policy's steps end once a minibatch's KL from the collecting policy passes this x target_kl
 STOP_MARGIN = 1.5
 
 
@@ -53,12 +53,14 @@ class OnPolicyStepTrainer(Trainer):
     statistics it was collected with; the collectors get them with the weights.
 
     With ``step.target_kl`` (ppo, gsde), before each gradient step the KL from the collecting
-    policy is measured on the minibatch (:func:`policy_kl`), and the update ends once it
-    passes ``1.5 x target_kl``. ``update_steps`` logs the gradient steps an update took,
-    ``kl_update`` the last minibatch's KL.
+    policy is measured on the minibatch (:func:`policy_kl`), and the policy's steps end once it
+    passes ``1.5 x target_kl``; the update ends there, or with ``step.critic_after_kl_stop``
+    the remaining minibatches train the critic alone. ``update_steps`` logs the policy's
+    gradient steps in an update, ``critic_steps`` the critic's, ``kl_update`` the last KL
+    measured.
     """
 
-    stat_fields = [*LOSS_STATS, "update_steps", "kl_update", "policy_lr"]
+    stat_fields = [*LOSS_STATS, "update_steps", "critic_steps", "kl_update", "policy_lr"]
 
     def __init__(self, cfg: RunConfig) -> None:
         super().__init__(cfg)
@@ -130,30 +132,40 @@ class OnPolicyStepTrainer(Trainer):
         flat = batch.reshape(-1)
         self.buffer.empty()
         self.buffer.extend(flat)
-        out, steps, kl = None, 0, None
-        target_kl = self.cfg.step.target_kl
+        out, steps, critic_steps, kl = None, 0, 0, None
+        target_kl, policy_stopped = self.cfg.step.target_kl, False
         minibatches = (minibatch for _ in range(self.cfg.step.epochs) for minibatch in self.buffer)
         for minibatch in minibatches:
-            if target_kl is not None:
+            if target_kl is not None and not policy_stopped:
                 kl = policy_kl(self.parts.actor, minibatch)
-                if kl > STOP_MARGIN * target_kl:
+                policy_stopped = kl > STOP_MARGIN * target_kl
+                if policy_stopped and not self.cfg.step.critic_after_kl_stop:
                     break
-            out = self.loss(minibatch)
+            if policy_stopped:  # the actor's gradients stay None, so Adam leaves it as it is
+                total, _, explained_variance = self.loss.loss_critic(minibatch.clone(False))
+                total = self._total({"loss_critic": total.mean()})
+                critic_only = {"loss_critic": total.detach(), "explained_variance": explained_variance}
+            else:
+                out = self.loss(minibatch)
+                total = self._total(out)
+                steps += 1
             self.optimizer.zero_grad(set_to_none=True)
-            self._total(out).backward()
+            total.backward()
             if self.cfg.train.max_grad_norm is not None:
                 nn.utils.clip_grad_norm_(self.params, self.cfg.train.max_grad_norm)
             self.optimizer.step()
-            steps += 1
+            critic_steps += 1
         self.scheduler.step()
         if self.obs_norm is not None:
             self.obs_norm.update(flat["observation"])
-        stats = {"update_steps": float(steps)}
+        stats = {"update_steps": float(steps), "critic_steps": float(critic_steps)}
         if kl is not None:
             stats["kl_update"] = kl
         if out is None:
             return stats
         stats.update({key: float(out[key].detach()) for key in LOSS_STATS if key in out.keys()})
+        if critic_steps > steps:  # the critic's figures of its last (critic-only) step
+            stats.update({key: float(value) for key, value in critic_only.items() if value is not None})
         if "mean_ratio" in out.keys():  # ClipPPOLoss's name for the column TRPL and TCE write
             stats["ratio_mean"] = float(out["mean_ratio"].detach())
         return stats
