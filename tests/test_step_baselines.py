@@ -193,6 +193,8 @@ def test_trpl_needs_a_diagonal_projection(tmp_path):
     ("step.target_kl=.nan", "step.target_kl"),
     ("algorithm=trpl step.target_kl=0.01", "step.target_kl"),
     ("step.critic_after_kl_stop=true", "step.critic_after_kl_stop"),
+    ("algorithm=gsde step.gsde_resample_every=0", "step.gsde_resample_every"),
+    ("step.gsde_resample_every=4", "step.gsde_resample_every"),
     ("algorithm=ppo2", "algorithm"),
 ])
 def test_step_config_errors_name_the_field(tmp_path, override, field):
@@ -245,6 +247,45 @@ def test_gsde_draws_one_noise_matrix_per_episode(tmp_path):
     parts.loss.actor_network.get_dist(scored)
     assert torch.equal(scored["action"], td["action"])
 
+
+
+@pytest.mark.parametrize("num_envs", [1, 2])
+def test_gsde_redraws_the_noise_every_n_steps(tmp_path, num_envs):
+    """With ``step.gsde_resample_every=n`` the noise matrix is constant over steps
+    ``[n k, n (k + 1))`` of an episode, redrawn from N(0, 1) at each of those boundaries and at
+    every reset, in each env of a batch."""
+    every = 7
+    cfg = config("gsde", tmp_path, f"step.gsde_resample_every={every}")
+    env = StepInteraction(cfg).env_fn(seed=0, num_envs=num_envs)()
+    parts = make_on_policy_step(cfg, env=env)
+    td = collected(parts, env, steps=130).reshape(num_envs, -1)
+    blocks = []
+    for row in td.unbind(0):
+        eps = row["_eps_gSDE"]
+        starts = row["is_init"].squeeze(-1).nonzero().squeeze(-1).tolist()
+        assert starts[0] == 0 and len(starts) >= 2
+        bounds = sorted({t for a, b in zip(starts, [*starts[1:], row.shape[0]]) for t in range(a, b, every)}
+                        | {row.shape[0]})
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            assert torch.equal(eps[a:b], eps[a].expand_as(eps[a:b])), (a, b)
+            blocks.append(eps[a])
+        for a in bounds[1:-1]:
+            assert not torch.equal(eps[a - 1], eps[a]), a
+    draws = torch.stack(blocks)
+    assert abs(float(draws.mean())) < 0.1 and abs(float(draws.std()) - 1) < 0.1
+
+
+def test_periodic_gsde_noise_needs_a_step_counter():
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_tce.envs import make_step_env
+    from torchrl_tce.transforms import PeriodicgSDENoise
+
+    with pytest.raises(ValueError, match="every"):
+        PeriodicgSDENoise(action_dim=2, state_dim=8, every=0)
+    env = TransformedEnv(make_step_env("toy/point_mass", seed=0), PeriodicgSDENoise(action_dim=2, state_dim=8, every=3))
+    with pytest.raises(KeyError, match="StepCounter"):
+        env.rollout(2)
 
 # ---------------------------------------------------------------- KL-bounded epochs
 

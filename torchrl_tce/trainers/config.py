@@ -232,6 +232,9 @@ class StepConfig:
     normalize_obs: bool | None = None
     # pink: the exponent of the 1/f^beta noise (1: pink, 0: white)
     noise_beta: float = 1.0
+    # gsde: the noise matrix is drawn at every reset and, with n here, again every n steps of
+    # an episode (null: once per episode)
+    gsde_resample_every: int | None = None
 
 
 @dataclass
@@ -496,6 +499,10 @@ def _validate_step(cfg: RunConfig) -> None:
     _require(not (st.normalize_obs and cfg.algorithm in ("sac", "pink")), "step.normalize_obs",
              "applies to ppo, trpl and gsde: SAC and PINK learn on raw observations (null or false)")
     _require(0 <= st.noise_beta <= 2, "step.noise_beta", "must be in [0, 2]")
+    _require(st.gsde_resample_every is None or st.gsde_resample_every >= 1, "step.gsde_resample_every",
+             "must be a positive number of steps or null")
+    _require(st.gsde_resample_every is None or cfg.algorithm == "gsde", "step.gsde_resample_every",
+             "applies to gsde only; set it to null")
     _require(cfg.algorithm != "trpl" or cfg.projection.name != "none", "projection.name",
              "algorithm=trpl needs a projection (kl, w2 or frobenius)")
 

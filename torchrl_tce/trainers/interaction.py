@@ -8,10 +8,19 @@ import functools
 import math
 
 from tensordict import TensorDictBase
-from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, TransformedEnv, gSDENoise
+from torchrl.envs import (
+    Compose,
+    EnvBase,
+    InitTracker,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+    gSDENoise,
+)
 
 from torchrl_tce.envs import BatchedStepEnv, drop_reset_copies, make_env, make_step_env, make_task
 from torchrl_tce.trainers.config import STEP_ALGORITHMS, RunConfig, episodic_env_kwargs
+from torchrl_tce.transforms import PeriodicgSDENoise
 
 __all__ = ["FAILURE_FLAGS", "EpisodicInteraction", "StepInteraction", "make_interaction", "make_step_training_env"]
 
@@ -86,12 +95,15 @@ def _nanmean(values) -> float:
 
 
 def make_step_training_env(name: str, seed: int | None = None, gsde_dims: tuple[int, int] | None = None,
-                           task=None, num_envs: int = 1, **task_kwargs) -> TransformedEnv:
+                           task=None, num_envs: int = 1, gsde_resample_every: int | None = None,
+                           **task_kwargs) -> TransformedEnv:
     """The step-based env of ``name`` as the step-based trainers run it: TorchRL's
     :class:`~torchrl.envs.InitTracker` (``is_init``, which resets per-episode exploration
     noise), :class:`~torchrl.envs.RewardSum` (``episode_reward``) and, with ``gsde_dims =
     (action_dim, feature_dim)``, :class:`~torchrl.envs.gSDENoise` (the gSDE noise matrix,
-    redrawn at every reset). ``task``: an already made task of ``name`` (see
+    redrawn at every reset; with ``gsde_resample_every`` also every that many steps, by
+    :class:`~torchrl_tce.transforms.PeriodicgSDENoise` after a
+    :class:`~torchrl.envs.StepCounter`). ``task``: an already made task of ``name`` (see
     :func:`~torchrl_tce.envs.make_step_env`). ``num_envs > 1``: that many copies of the task as
     one :class:`~torchrl_tce.envs.BatchedStepEnv` of batch size ``[num_envs]``."""
     transforms = [InitTracker(), RewardSum(in_keys=["reward"], out_keys=[EPISODE_RETURN_KEY])]
@@ -99,12 +111,14 @@ def make_step_training_env(name: str, seed: int | None = None, gsde_dims: tuple[
         if task is not None:
             raise ValueError("num_envs > 1 makes its own tasks: give task only with num_envs=1")
         env = BatchedStepEnv(name, num_envs, seed=seed, **task_kwargs)
-        if gsde_dims is not None:
-            transforms.append(gSDENoise(action_dim=gsde_dims[0], state_dim=gsde_dims[1], shape=env.batch_size))
-        return TransformedEnv(env, Compose(*transforms))
+    else:
+        env = make_step_env(name, seed=seed, task=task, **task_kwargs)
     if gsde_dims is not None:
-        transforms.append(gSDENoise(action_dim=gsde_dims[0], state_dim=gsde_dims[1]))
-    env = make_step_env(name, seed=seed, task=task, **task_kwargs)
+        dims = dict(action_dim=gsde_dims[0], state_dim=gsde_dims[1], shape=env.batch_size)
+        if gsde_resample_every is None:
+            transforms.append(gSDENoise(**dims))
+        else:
+            transforms += [StepCounter(), PeriodicgSDENoise(every=gsde_resample_every, **dims)]
     return TransformedEnv(env, Compose(*transforms))
 
 
@@ -131,6 +145,7 @@ class StepInteraction:
         SerialEnv's envs) whose first episode draws from ``seed``."""
         return functools.partial(make_step_training_env, self.cfg.env.name, seed=seed,
                                  gsde_dims=self.gsde_dims, num_envs=num_envs,
+                                 gsde_resample_every=self.cfg.step.gsde_resample_every,
                                  **dict(self.cfg.env.task_kwargs))
 
     def collector_env_fn(self, seed: int):

@@ -28,7 +28,8 @@ def record_episodes(trainer, episodes: int, seed: int, width: int, height: int,
     task = make_task(cfg.env.name, render_mode="rgb_array", width=width, height=height, **kwargs)
     recorder = FrameRecorder(task)
     if trainer.interaction.mode == "step":
-        env = make_step_training_env(cfg.env.name, gsde_dims=trainer.interaction.gsde_dims, task=recorder)
+        env = make_step_training_env(cfg.env.name, gsde_dims=trainer.interaction.gsde_dims, task=recorder,
+                                     gsde_resample_every=cfg.step.gsde_resample_every)
         steps = trainer.interaction.horizon
     else:
         env = make_env(cfg.env.name, task=recorder, **episodic_env_options(cfg))
