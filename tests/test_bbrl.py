@@ -127,7 +127,7 @@ def test_set_variance_keeps_only_the_mean_trust_region_term():
     loc, scale = net(td["observation"])
     proj = loss.projection(loc, scale[0], td["loc"], old_scale)
     mean_part = loss.projection.mean_distance(loc, proj.loc, proj.scale_tril).mean()
-    assert float(out["loss_trust_region"]) == pytest.approx(10.0 * float(mean_part), rel=1e-4)
+    assert float(out["loss_trust_region"].detach()) == pytest.approx(10.0 * float(mean_part.detach()), rel=1e-4)
     projected = loss.projected_scale_tril(inputs)
     assert float(kl_cov(projected, old_scale)) <= loss.projection.eps_cov * 1.001
     net.set_shared_scale_tril(projected)
