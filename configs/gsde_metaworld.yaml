@@ -1,7 +1,7 @@
 # PPO with gSDE on Meta-World: ppo_metaworld.yaml with state-dependent exploration (the noise
-# acts on the policy's last hidden features through a matrix drawn once per episode), with an
-# initial std of 0.5 for unit-size features (the tanh features are smaller, so the initial
-# exploration std is about 0.16).
+# acts on the policy's last hidden features through a matrix drawn at every reset and every 4
+# steps), with an initial std of 0.5 for unit-size features (the tanh features are smaller, so
+# the initial exploration std is about 0.16).
 base: ppo_metaworld.yaml
 experiment: gsde_metaworld
 algorithm: gsde
@@ -14,3 +14,6 @@ step:
   # once a minibatch's KL passes 1.5 x 0.01 (docs/results/README.md, Meta-World sweep);
   # training the critic on after that stop (step.critic_after_kl_stop) did not help
   target_kl: 0.01
+  # one noise matrix per 500-step episode explores too little for push (0.00 in all three
+  # seeds); redrawn every 4 steps, push seed 0 reached 0.20 (docs/results/README.md)
+  gsde_resample_every: 4

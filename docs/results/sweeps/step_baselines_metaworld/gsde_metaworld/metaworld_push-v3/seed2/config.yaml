@@ -111,11 +111,13 @@ step:
   epochs: 10
   minibatch_size: 250
   target_kl: 0.01
+  critic_after_kl_stop: false
   critic_coef: 0.5
   entropy_coef: 0.0
   normalize_advantage: true
   normalize_obs: true
   noise_beta: 1.0
+  gsde_resample_every: 4
 eval:
   every_iters: 10
   episodes: 10
