@@ -94,7 +94,7 @@ def test_actor_loss_matches_a_direct_computation():
     raw = MultivariateNormal(loc.detach().double(), scale_tril=scale[0].detach().double())
     projected = MultivariateNormal(proj.loc.double(), scale_tril=proj.scale_tril.double())
     trust_region = loss.projection.trust_region_coef * kl_divergence(raw, projected).mean()
-    assert float(trust_region) > 1e-3
+    assert float(trust_region.detach()) > 1e-3
     torch.testing.assert_close(out["loss_trust_region"].double(), trust_region, rtol=1e-4, atol=1e-7)
 
 
