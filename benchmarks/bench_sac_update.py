@@ -9,7 +9,7 @@ actor and Q-networks, batch 256):
 - ``--train N``: N iterations of ``SACTrainer.train`` on ``--task`` with the config's workers,
   once per thread count (``sac.learner_threads``), with ``sac.learning_starts`` lowered to one
   iteration's transitions; prints the median ``collect_s`` / ``update_s`` of the iterations
-  that updated. This shows what the collector's worker processes leave the learner.
+  after the first. This shows what the collector's worker processes leave the learner.
 
 Run: ``python benchmarks/bench_sac_update.py [--threads 1 2] [--repeats 5] [--train 12]`` on an
 otherwise idle machine (the load average is printed: other processes on the cores make the
@@ -37,14 +37,13 @@ QUIET = ["log.logger=none", "log.progress_bar=false", "eval.every_iters=0", "eva
 def synthetic_buffer_trainer(config: str, size: int) -> SACTrainer:
     """A SAC trainer (its own env only sizes the networks) with ``size`` random transitions."""
     trainer = SACTrainer(load_config(config, QUIET))
-    n = size
     batch = TensorDict({
-        "observation": torch.randn(n, OBS_DIM),
-        "action": torch.rand(n, ACTION_DIM) * 2 - 1,
-        "next": {"observation": torch.randn(n, OBS_DIM), "reward": torch.randn(n, 1),
-                 "done": torch.zeros(n, 1, dtype=torch.bool),
-                 "terminated": torch.zeros(n, 1, dtype=torch.bool)},
-    }, [n])
+        "observation": torch.randn(size, OBS_DIM),
+        "action": torch.rand(size, ACTION_DIM) * 2 - 1,
+        "next": {"observation": torch.randn(size, OBS_DIM), "reward": torch.randn(size, 1),
+                 "done": torch.zeros(size, 1, dtype=torch.bool),
+                 "terminated": torch.zeros(size, 1, dtype=torch.bool)},
+    }, [size])
     trainer.add_transitions(batch)
     return trainer
 
@@ -67,9 +66,9 @@ def train_figures(config: str, task: str, threads: int, iters: int) -> tuple[flo
     with tempfile.TemporaryDirectory() as out:
         trainer = SACTrainer(load_config(config, [*overrides, f"log.out_dir={out}"]))
         history = trainer.train()
-    updating = history[1:]  # the first iteration only fills the buffer
-    return (statistics.median(r["collect_s"] for r in updating),
-            statistics.median(r["update_s"] for r in updating))
+    steady = history[1:]  # the first iteration also pays for starting the workers
+    return (statistics.median(r["collect_s"] for r in steady),
+            statistics.median(r["update_s"] for r in steady))
 
 
 def main() -> None:

@@ -15,5 +15,5 @@ step:
   # training the critic on after that stop (step.critic_after_kl_stop) did not help
   target_kl: 0.01
   # one noise matrix per 500-step episode explores too little for push (0.00 in all three
-  # seeds); redrawn every 4 steps, push seed 0 reached 0.20 (docs/results/README.md)
+  # seeds); redrawn every 4 steps, push reaches 0.20 / 0.30 / 0.10 (docs/results/README.md)
   gsde_resample_every: 4
