@@ -195,7 +195,8 @@ class SACConfig:
     reward_scale: float = 1.0
     # intra-op threads of the gradient steps (small networks and batches run fastest on one:
     # 17 ms per step on 1 thread against 240 ms on 2 beside a busy collector; with the collector
-    # idle, 2 threads are only 1.06-1.12x faster, benchmarks/bench_sac_update.py); 0: all of them
+    # idle, 2 threads were 1.06-1.38x faster in three runs of benchmarks/bench_sac_update.py on
+    # one machine); 0: all of them
     learner_threads: int = 1
 
 
