@@ -248,7 +248,6 @@ def test_gsde_draws_one_noise_matrix_per_episode(tmp_path):
     assert torch.equal(scored["action"], td["action"])
 
 
-
 @pytest.mark.parametrize("num_envs", [1, 2])
 def test_gsde_redraws_the_noise_every_n_steps(tmp_path, num_envs):
     """With ``step.gsde_resample_every=n`` the noise matrix is constant over steps
@@ -286,6 +285,7 @@ def test_periodic_gsde_noise_needs_a_step_counter():
     env = TransformedEnv(make_step_env("toy/point_mass", seed=0), PeriodicgSDENoise(action_dim=2, state_dim=8, every=3))
     with pytest.raises(KeyError, match="StepCounter"):
         env.rollout(2)
+
 
 # ---------------------------------------------------------------- KL-bounded epochs
 

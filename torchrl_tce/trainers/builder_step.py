@@ -30,6 +30,7 @@ from torchrl_tce.trainers.config import (
     obs_normalization_rule,
 )
 from torchrl_tce.trainers.interaction import make_step_training_env
+from torchrl_tce.transforms.gsde_noise import EPS_KEY
 
 __all__ = ["OnPolicyStepComponents", "make_on_policy_step", "step_sizes"]
 
@@ -115,10 +116,10 @@ def _gsde_actor(cfg: RunConfig, obs_key, obs_dim: int, action_dim: int) -> tuple
         TensorDictModule(head, in_keys=["features"], out_keys=["mean"]),
         TensorDictModule(Detach(), in_keys=["features"], out_keys=["features_detached"]),
     ]
-    gsde_in = ["mean", "features_detached", "_eps_gSDE"]
-    collect = TensorDictModule(gsde, in_keys=gsde_in, out_keys=["loc", "scale", "action", "_eps_gSDE"])
+    gsde_in = ["mean", "features_detached", EPS_KEY]
+    collect = TensorDictModule(gsde, in_keys=gsde_in, out_keys=["loc", "scale", "action", EPS_KEY])
     # the loss must not overwrite the stored action: its copy writes the action elsewhere
-    score = TensorDictModule(gsde, in_keys=gsde_in, out_keys=["loc", "scale", "_gsde_action", "_eps_gSDE"])
+    score = TensorDictModule(gsde, in_keys=gsde_in, out_keys=["loc", "scale", "_gsde_action", EPS_KEY])
     return [*common, score], [*common, collect]
 
 
