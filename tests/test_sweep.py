@@ -259,6 +259,48 @@ def test_tables_of_the_finished_runs_without_training(tmp_path, capsys):
     assert "(1 without a final evaluation)" in (sweep.root / "aggregate.md").read_text()
 
 
+def _fake_finished(run, success: float) -> None:
+    import json
+
+    run.run_dir.mkdir(parents=True, exist_ok=True)
+    (run.run_dir / "history.csv").write_text(f"iteration,env_steps,eval_success\n1,400,{success}\n")
+    (run.run_dir / "final_eval.json").write_text(json.dumps(
+        {"env": "toy/point_mass", "algorithm": "tce", "seed": run.seed, "env_steps": 400, "iteration": 1,
+         "episodes": 4, "eval_seed": 777, "train_seconds": 1.0, "success": success, "return": -1.0}))
+
+
+def _table(path) -> dict:
+    with open(path, newline="") as handle:
+        return {row["seed"]: row for row in csv.DictReader(handle)}
+
+
+def test_a_sweep_file_keeps_the_rows_another_one_wrote_into_its_folder(tmp_path):
+    """A grid spread over two sweep files (e.g. two machines) ends in one table of every run."""
+    (first,) = plan_runs(load_sweep(write_sweep(tmp_path, seeds=[0])))
+    (late,) = plan_runs(load_sweep(write_sweep(tmp_path, seeds=[2])))
+    _fake_finished(first, 0.25)
+    late.run_dir.mkdir(parents=True)  # started, not finished yet
+    assert sweep_main(["--config", str(write_sweep(tmp_path, seeds=[0])), "--tables"]) == 0
+    assert sweep_main(["--config", str(write_sweep(tmp_path, seeds=[2])), "--tables"]) == 0
+    sweep = load_sweep(write_sweep(tmp_path, seeds=[1]))
+    (second,) = plan_runs(sweep)
+    _fake_finished(second, 0.75)
+    _fake_finished(late, 0.5)  # finished after its sweep file last wrote the tables
+    assert sweep_main(["--config", str(tmp_path / "sweep.yaml"), "--tables"]) == 0
+    table = _table(sweep.root / "results.csv")
+    assert {seed: (row["status"], float(row["success"])) for seed, row in table.items()} == {
+        "0": ("finished", 0.25), "1": ("finished", 0.75), "2": ("finished", 0.5)}
+    with open(sweep.root / "histories.csv", newline="") as handle:
+        assert sorted((r["seed"], float(r["eval_success"])) for r in csv.DictReader(handle)) == [
+            ("0", 0.25), ("1", 0.75), ("2", 0.5)]
+    # a run whose folder was removed leaves the tables
+    for path in sorted(first.run_dir.iterdir()):
+        path.unlink()
+    first.run_dir.rmdir()
+    assert sweep_main(["--config", str(tmp_path / "sweep.yaml"), "--tables"]) == 0
+    assert sorted(_table(sweep.root / "results.csv")) == ["1", "2"]
+
+
 def test_sweep_analyzes_its_runs_into_a_smoothness_table(tmp_path):
     from torchrl_tce.aggregate import main as aggregate_main
 

@@ -1,6 +1,7 @@
 """A grid of training runs (config x task x seed) run by a local process pool: finished runs
 are skipped, killed ones resume from their checkpoint, and one table of final evaluations
-(``results.csv``) plus the runs' histories (``histories.csv``) are written at the end.
+(``results.csv``) plus the runs' histories (``histories.csv``) are written at the end. Rows
+that another sweep file wrote into the same folder stay in both tables.
 
 A sweep file (YAML)::
 
@@ -211,10 +212,33 @@ def _csv(rows: list[dict], fields: list[str]) -> str:
     return buffer.getvalue()
 
 
+def _rows_of_other_runs(root: Path, rows: list[dict]) -> list[dict]:
+    """The rows of the folder's ``results.csv`` for runs not in ``rows``: those another sweep file
+    wrote into the same folder (a grid spread over machines, a config added later). They are
+    read again from their run folders (a run finished since then gets its result); a row whose
+    folder is gone is dropped."""
+    path = root / "results.csv"
+    if not path.is_file():
+        return []
+    ours = {Path(row["run_dir"]).resolve() for row in rows}
+    kept = []
+    with open(path, newline="") as handle:
+        for old in csv.DictReader(handle):
+            run_dir = Path(old["run_dir"])
+            if run_dir.resolve() in ours or not run_dir.is_dir():
+                continue
+            run = RunSpec(old["config"], old["task"], int(old["seed"]), run_dir, old["algorithm"])
+            status = "finished" if run.finished else "unfinished"
+            kept.append(_result(run, status, float(old["wall_s"] or 0.0)))
+    return kept
+
+
 def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
     """``results.csv`` (one row per run) and ``histories.csv`` (every history row of every run
     with a final evaluation, with its config, task and seed), both written atomically. A run
-    without one keeps its row (no success) but not its partial curve."""
+    without one keeps its row (no success) but not its partial curve. Rows of runs outside
+    ``rows`` already in the folder's tables (written by another sweep file) are kept."""
+    rows = list(rows) + _rows_of_other_runs(sweep.root, rows)
     fields = list(RESULT_FIELDS)  # then the task metrics of the final evaluations (e.g. max_height)
     fields += sorted({key for row in rows for key in row} - set(fields))
     results = write_text_atomic(_csv(rows, fields), sweep.root / "results.csv")
