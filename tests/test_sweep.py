@@ -91,6 +91,7 @@ def test_sweep_resumes_a_killed_run_and_never_repeats_a_finished_one(tmp_path):
     ({"configs": ["configs/nope.yaml"]}, "configs"),
     ({"parallel": 0}, "parallel"),
     ({"colour": "blue"}, "colour"),
+    ({"progress_every_min": -1}, "progress_every_min"),
 ])
 def test_sweep_file_errors_name_the_field(tmp_path, fields, name):
     path = write_sweep(tmp_path, **fields)
@@ -105,6 +106,35 @@ def test_dry_run_lists_the_grid(tmp_path, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and all(line.startswith("new") for line in lines)
     assert "seed 5" in lines[-1]
+    # a killed run: its state with how far it got (train.total_env_steps=16000 in write_sweep)
+    killed = plan_runs(load_sweep(path))[1]
+    killed.run_dir.mkdir(parents=True)
+    (killed.run_dir / "checkpoint.pt").write_bytes(b"")
+    (killed.run_dir / "history.csv").write_text("iteration,env_steps\n1,1600\n2,4000\n")
+    assert sweep_main(["--config", str(path), "--dry-run"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[1]
+    assert line.startswith("resume") and line.endswith("(25%, 4,000 / 16,000 env steps)")
+
+
+def test_a_sweep_logs_the_progress_of_its_runs_in_flight(tmp_path, monkeypatch):
+    import torchrl_tce.experiments.sweep as sweep_module
+
+    def fake_training(run, overrides, log, analyze=False):
+        run.run_dir.mkdir(parents=True)
+        for steps in (4000, 12000):
+            (run.run_dir / "history.csv").write_text(f"iteration,env_steps\n1,{steps}\n")
+            time.sleep(0.5)
+        return {"status": "done", "run_dir": str(run.run_dir), "config": "c", "task": "t", "seed": run.seed}
+
+    monkeypatch.setattr(sweep_module, "_execute", fake_training)
+    messages = []
+    run_sweep(load_sweep(write_sweep(tmp_path, seeds=[0], progress_every_min=0.002)), log=messages.append)
+    progress = [m for m in messages if m.startswith("progress: ")]
+    assert any(m.endswith("25%, 4,000 / 16,000 env steps") for m in progress)
+    assert progress[-1].endswith("75%, 12,000 / 16,000 env steps")
+    count = len(messages)
+    time.sleep(0.3)
+    assert len(messages) == count  # nothing is logged once the sweep is over
 
 
 def write_fake_sweep(root: Path, methods: dict[str, torch.Tensor]) -> None:

@@ -16,6 +16,7 @@ A sweep file (YAML)::
     analyze: false            # also run python -m torchrl_tce.analyze on every finished run
     backend: local            # ray: every run is a Ray task with cores_per_run CPUs
     ray_address: null         # with backend ray: a cluster to join (null: RAY_ADDRESS or local)
+    progress_every_min: 10    # local backend: log the running runs' env steps this often (0: never)
 
 Every run is ``python -m torchrl_tce.train`` in a process of its own, writing to
 ``<sweep>/<config>/<task>/seed<k>`` with ``resume=true``; a run is finished once it has
@@ -32,6 +33,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -64,6 +66,7 @@ class SweepConfig:
     analyze: bool = False
     backend: str = "local"
     ray_address: str | None = None
+    progress_every_min: float = 10.0
 
     @property
     def root(self) -> Path:
@@ -79,10 +82,20 @@ class RunSpec:
     seed: int
     run_dir: Path
     algorithm: str
+    total_env_steps: int | None = None
 
     @property
     def finished(self) -> bool:
         return (self.run_dir / "final_eval.json").is_file()
+
+    def progress(self) -> str:
+        """How far the run is, from its last ``history.csv`` row: ``"40%, 320,000 / 800,000 env steps"``."""
+        path = self.run_dir / "history.csv"
+        rows = read_history(path) if path.is_file() else []
+        done = int(rows[-1]["env_steps"]) if rows else 0
+        if not self.total_env_steps:
+            return f"{done:,} env steps"
+        return f"{done / self.total_env_steps:.0%}, {done:,} / {self.total_env_steps:,} env steps"
 
     def command(self, overrides: list[str]) -> list[str]:
         return [sys.executable, "-m", "torchrl_tce.train", "--config", self.config, f"env.name={self.task}",
@@ -128,6 +141,8 @@ def load_sweep(path: str | Path) -> SweepConfig:
     _require(sweep.backend in ("local", "ray"), "backend", "must be local or ray")
     _require(sweep.ray_address is None or isinstance(sweep.ray_address, str), "ray_address",
              "must be a Ray address string or null")
+    _require(isinstance(sweep.progress_every_min, (int, float)) and not isinstance(sweep.progress_every_min, bool)
+             and sweep.progress_every_min >= 0, "progress_every_min", "must be a number of minutes >= 0")
     return sweep
 
 
@@ -145,7 +160,7 @@ def plan_runs(sweep: SweepConfig) -> list[RunSpec]:
             for seed in sweep.seeds:
                 run_dir = sweep.root / Path(config).stem / task_slug(task) / f"seed{seed}"
                 cfg = load_config(config, [*sweep.overrides, f"env.name={task}", f"seed={seed}"])
-                runs.append(RunSpec(config, task, seed, run_dir, cfg.algorithm))
+                runs.append(RunSpec(config, task, seed, run_dir, cfg.algorithm, cfg.train.total_env_steps))
     return runs
 
 
@@ -178,7 +193,7 @@ def _train(run: RunSpec, overrides: list[str], log) -> dict:
         log(f"skip (finished): {run.run_dir}")
         return _result(run, "finished", 0.0)
     resumed = (run.run_dir / "checkpoint.pt").is_file()
-    log(f"{'resume' if resumed else 'start'}: {run.run_dir}")
+    log(f"resume: {run.run_dir} ({run.progress()})" if resumed else f"start: {run.run_dir}")
     run.run_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with open(run.run_dir / "sweep.log", "a") as out:
@@ -279,7 +294,8 @@ def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
     task = ray.remote(num_cpus=sweep.cores_per_run)(_execute_in)
     futures = []
     for run in runs:
-        absolute = RunSpec(str(cwd / run.config), run.task, run.seed, cwd / run.run_dir, run.algorithm)
+        absolute = RunSpec(str(cwd / run.config), run.task, run.seed, cwd / run.run_dir, run.algorithm,
+                           run.total_env_steps)
         futures.append(task.remote(str(cwd), absolute, list(sweep.overrides), sweep.analyze))
     rows = []
     for run, row in zip(runs, ray.get(futures)):
@@ -293,6 +309,40 @@ def _execute_in(cwd: str, run: RunSpec, overrides: list[str], analyze: bool) -> 
     return _execute(run, overrides, lambda message: None, analyze)
 
 
+class _ProgressLog:
+    """Logs the env steps of the runs in flight every ``every_s`` seconds (a daemon thread)."""
+
+    def __init__(self, every_s: float, log):
+        self.every_s, self.log = every_s, log
+        self.running: dict[Path, RunSpec] = {}
+        self.lock = threading.Lock()
+        self.stopped = threading.Event()
+
+    def __enter__(self) -> _ProgressLog:
+        if self.every_s > 0:
+            threading.Thread(target=self._loop, daemon=True).start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stopped.set()
+
+    def _loop(self) -> None:
+        while not self.stopped.wait(self.every_s):
+            with self.lock:
+                runs = list(self.running.values())
+            for run in runs:
+                self.log(f"progress: {run.run_dir} {run.progress()}")
+
+    def execute(self, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
+        with self.lock:
+            self.running[run.run_dir] = run
+        try:
+            return _execute(run, overrides, self.log, analyze)
+        finally:
+            with self.lock:
+                self.running.pop(run.run_dir)
+
+
 def run_sweep(sweep: SweepConfig, log=print) -> list[dict]:
     """Runs the grid (``parallel`` at once) and writes the tables; returns the result rows."""
     runs = plan_runs(sweep)
@@ -302,8 +352,9 @@ def run_sweep(sweep: SweepConfig, log=print) -> list[dict]:
     if sweep.backend == "ray":
         rows = _run_on_ray(sweep, runs, log)
     else:
-        with ThreadPoolExecutor(max_workers=_parallel(sweep)) as pool:
-            rows = list(pool.map(lambda run: _execute(run, list(sweep.overrides), log, sweep.analyze), runs))
+        with _ProgressLog(60 * sweep.progress_every_min, log) as progress, \
+                ThreadPoolExecutor(max_workers=_parallel(sweep)) as pool:
+            rows = list(pool.map(lambda run: progress.execute(run, list(sweep.overrides), sweep.analyze), runs))
     write_tables(sweep, rows)
     failed = [row for row in rows if row["status"].startswith("failed")]
     log(f"sweep {sweep.name}: {len(rows) - len(failed)} of {len(rows)} runs finished; tables in {sweep.root}")
