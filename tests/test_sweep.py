@@ -85,6 +85,40 @@ def test_sweep_resumes_a_killed_run_and_never_repeats_a_finished_one(tmp_path):
     assert all(0 < row["train_s"] == float(r["train_s"]) for row, r in zip(again, results))
 
 
+def test_sigterm_stops_the_sweep_and_its_runs_which_resume_later(tmp_path, capsys):
+    from tests.processes import descendants, wait_until_gone
+
+    path = write_sweep(tmp_path, overrides=["train.total_env_steps=400000", "policy.epochs=2", "critic.epochs=2",
+                                            "eval.every_iters=0", "log.checkpoint_every_iters=1", "log.logger=none"])
+    first, second = plan_runs(load_sweep(path))
+    process = subprocess.Popen([sys.executable, "-m", "torchrl_tce.sweep", "--config", str(path)], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 240
+        while not ((first.run_dir / "checkpoint.pt").is_file() and (first.run_dir / "history.csv").is_file()):
+            assert process.poll() is None and time.time() < deadline, "the sweep ended or stalled"
+            time.sleep(0.05)
+        runs = descendants(process.pid)
+        assert runs  # the training process of the first run
+        process.send_signal(signal.SIGTERM)
+        out, _ = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 128 + signal.SIGTERM
+    assert "stopping: 1 run(s) in flight" in out
+    assert wait_until_gone(runs, timeout=30) == set()
+    assert not second.run_dir.exists()  # never started after the stop
+    with open(load_sweep(path).root / "results.csv", newline="") as handle:
+        assert [row["status"] for row in csv.DictReader(handle)] == ["stopped", "stopped"]
+    saved = load_checkpoint(first.run_dir / "checkpoint.pt")
+    assert saved["iteration"] >= 1 and not first.finished
+    assert sweep_main(["--config", str(path), "--dry-run"]) == 0  # the next sweep resumes it
+    resumes, new = capsys.readouterr().out.strip().splitlines()
+    assert resumes.startswith("resume") and f"{saved['env_steps']:,} / 400,000 env steps" in resumes
+    assert new.startswith("new")
+
+
 @pytest.mark.parametrize("fields, name", [
     ({"seeds": []}, "seeds"),
     ({"seeds": [0, 0]}, "seeds"),
@@ -119,7 +153,7 @@ def test_dry_run_lists_the_grid(tmp_path, capsys):
 def test_a_sweep_logs_the_progress_of_its_runs_in_flight(tmp_path, monkeypatch):
     import torchrl_tce.experiments.sweep as sweep_module
 
-    def fake_training(run, overrides, log, analyze=False):
+    def fake_training(run, overrides, log, analyze=False, launch=None):
         run.run_dir.mkdir(parents=True)
         for steps in (4000, 12000):
             (run.run_dir / "history.csv").write_text(f"iteration,env_steps\n1,{steps}\n")

@@ -88,6 +88,41 @@ def test_two_workers_checkpoint_and_resume(tmp_path):
     assert json.loads((tmp_path / "final_eval.json").read_text()) == final
 
 
+def test_sigterm_ends_a_run_with_its_workers_and_keeps_its_checkpoint(tmp_path):
+    """``kill`` on a training process shuts its collector's worker processes down (no orphans)
+    and leaves the last checkpoint, from which ``resume=true`` continues."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from tests.processes import descendants, wait_until_gone
+
+    root = Path(__file__).resolve().parents[1]
+    command = [sys.executable, "-m", "torchrl_tce.train", "--config", POINT_MASS, f"log.out_dir={tmp_path}",
+               "log.progress_bar=false", "log.logger=none", "env.num_workers=2", "train.episodes_per_iter=8",
+               "train.total_env_steps=400000", "policy.epochs=2", "critic.epochs=2", "eval.every_iters=0",
+               "log.checkpoint_every_iters=1"]
+    process = subprocess.Popen(command, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while not ((tmp_path / "checkpoint.pt").is_file() and (tmp_path / "history.csv").is_file()):
+            assert process.poll() is None and time.time() < deadline, "the run ended or stalled"
+            time.sleep(0.05)
+        workers = descendants(process.pid)
+        assert len(workers) >= 2  # the two collector workers (and multiprocessing's resource tracker)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert wait_until_gone(workers, timeout=30) == set()
+    saved = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert 1 <= saved["iteration"] < 400000 // 400
+    assert not (tmp_path / "final_eval.json").exists()
+
+
 def test_unstable_training_episodes_are_counted(tmp_path, monkeypatch):
     """Episodes whose simulation blows up (here: the point mass's state turns NaN at step 5
     when its goal's x is positive) are counted per iteration in ``history.csv`` and over the

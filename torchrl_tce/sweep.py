@@ -3,12 +3,14 @@
 Finished runs are skipped and killed ones resume; ``results.csv`` (final evaluations) and
 ``histories.csv`` (every run's history) land in the sweep's folder. ``--dry-run`` lists the runs;
 ``--tables`` writes the tables of the runs finished so far without training (then
-``python -m torchrl_tce.aggregate <folder> --partial``).
+``python -m torchrl_tce.aggregate <folder> --partial``). SIGTERM (``kill``) stops the sweep: its runs in
+flight end at their last checkpoint, no new one starts, the tables are written (exit code 143).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from torchrl_tce.experiments.sweep import load_sweep, plan_runs, run_sweep, write_finished_tables
@@ -40,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if any(row["status"] == "stopped" for row in rows):
+        return 128 + signal.SIGTERM
     return 0 if all(not row["status"].startswith("failed") for row in rows) else 1
 
 

@@ -1,16 +1,22 @@
 """Train TCE or any other algorithm of this library (the config's ``algorithm``: episodic or step-based) from a YAML config: ``python -m torchrl_tce.train --config configs/X.yaml [key=value ...]``.
 
 Overrides use dotted keys, e.g. ``train.total_env_steps=200000 env.num_workers=4 seed=3``;
-``resume=true`` continues the run found in ``log.out_dir``.
+``resume=true`` continues the run found in ``log.out_dir``. SIGTERM (``kill``) ends the run as
+Ctrl-C does: the collector's workers are shut down, the last checkpoint stays for ``resume=true``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from torchrl_tce.trainers import ConfigError, load_config, make_trainer
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)  # unwinds through the trainer's cleanup (collector shutdown)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,4 +47,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     sys.exit(main())

@@ -31,6 +31,7 @@ import csv
 import io
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -181,14 +182,19 @@ def _analyze(run: RunSpec, log) -> None:
         log(f"analysis failed (exit {code}, see {run.run_dir / 'sweep.log'})")
 
 
-def _execute(run: RunSpec, overrides: list[str], log, analyze: bool = False) -> dict:
-    row = _train(run, overrides, log)
+def _launch(command: list[str], out) -> int | None:
+    """Runs one training process to its end; its exit code (``None``: stopped by the sweep)."""
+    return subprocess.run(command, stdout=out, stderr=subprocess.STDOUT).returncode
+
+
+def _execute(run: RunSpec, overrides: list[str], log, analyze: bool = False, launch=_launch) -> dict:
+    row = _train(run, overrides, log, launch)
     if analyze:
         _analyze(run, log)
     return row
 
 
-def _train(run: RunSpec, overrides: list[str], log) -> dict:
+def _train(run: RunSpec, overrides: list[str], log, launch=_launch) -> dict:
     if run.finished:
         log(f"skip (finished): {run.run_dir}")
         return _result(run, "finished", 0.0)
@@ -197,9 +203,14 @@ def _train(run: RunSpec, overrides: list[str], log) -> dict:
     run.run_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with open(run.run_dir / "sweep.log", "a") as out:
-        code = subprocess.run(run.command(overrides), stdout=out, stderr=subprocess.STDOUT).returncode
+        code = launch(run.command(overrides), out)
     wall = time.perf_counter() - start
-    status = "done" if code == 0 and run.finished else f"failed (exit {code}, see {run.run_dir / 'sweep.log'})"
+    if code is None:
+        status = "stopped"
+    elif code == 0 and run.finished:
+        status = "done"
+    else:
+        status = f"failed (exit {code}, see {run.run_dir / 'sweep.log'})"
     log(f"{status}: {run.run_dir} ({wall:.0f} s)")
     return _result(run, status, wall)
 
@@ -309,35 +320,65 @@ def _execute_in(cwd: str, run: RunSpec, overrides: list[str], analyze: bool) -> 
     return _execute(run, overrides, lambda message: None, analyze)
 
 
-class _ProgressLog:
-    """Logs the env steps of the runs in flight every ``every_s`` seconds (a daemon thread)."""
+class _LocalGrid:
+    """The local backend's runs in flight: logs their env steps every ``every_s`` seconds (a
+    daemon thread) and, on SIGTERM to the sweep, terminates them (each keeps its last checkpoint)
+    and starts no more."""
 
     def __init__(self, every_s: float, log):
         self.every_s, self.log = every_s, log
         self.running: dict[Path, RunSpec] = {}
+        self.processes: set[subprocess.Popen] = set()
         self.lock = threading.Lock()
-        self.stopped = threading.Event()
+        self.done, self.stopping = threading.Event(), threading.Event()
+        self._previous_handler = None
 
-    def __enter__(self) -> _ProgressLog:
+    def __enter__(self) -> _LocalGrid:
         if self.every_s > 0:
-            threading.Thread(target=self._loop, daemon=True).start()
+            threading.Thread(target=self._progress, daemon=True).start()
+        if threading.current_thread() is threading.main_thread():  # signal handlers live there only
+            self._previous_handler = signal.signal(signal.SIGTERM, lambda signum, frame: self.stop())
         return self
 
     def __exit__(self, *exc) -> None:
-        self.stopped.set()
+        self.done.set()
+        if self._previous_handler is not None:
+            signal.signal(signal.SIGTERM, self._previous_handler)
 
-    def _loop(self) -> None:
-        while not self.stopped.wait(self.every_s):
+    def _progress(self) -> None:
+        while not self.done.wait(self.every_s):
             with self.lock:
                 runs = list(self.running.values())
             for run in runs:
                 self.log(f"progress: {run.run_dir} {run.progress()}")
 
+    def stop(self) -> None:
+        with self.lock:
+            self.stopping.set()
+            processes = list(self.processes)
+        self.log(f"stopping: {len(processes)} run(s) in flight end at their last checkpoint; "
+                 "the sweep resumes them when started again")
+        for process in processes:
+            process.terminate()
+
+    def launch(self, command: list[str], out) -> int | None:
+        with self.lock:
+            if self.stopping.is_set():
+                return None
+            process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+            self.processes.add(process)
+        code = process.wait()
+        with self.lock:
+            self.processes.discard(process)
+        return None if self.stopping.is_set() else code
+
     def execute(self, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
+        if self.stopping.is_set() and not run.finished:
+            return _result(run, "stopped", 0.0)
         with self.lock:
             self.running[run.run_dir] = run
         try:
-            return _execute(run, overrides, self.log, analyze)
+            return _execute(run, overrides, self.log, analyze and not self.stopping.is_set(), launch=self.launch)
         finally:
             with self.lock:
                 self.running.pop(run.run_dir)
@@ -352,10 +393,10 @@ def run_sweep(sweep: SweepConfig, log=print) -> list[dict]:
     if sweep.backend == "ray":
         rows = _run_on_ray(sweep, runs, log)
     else:
-        with _ProgressLog(60 * sweep.progress_every_min, log) as progress, \
+        with _LocalGrid(60 * sweep.progress_every_min, log) as grid, \
                 ThreadPoolExecutor(max_workers=_parallel(sweep)) as pool:
-            rows = list(pool.map(lambda run: progress.execute(run, list(sweep.overrides), sweep.analyze), runs))
+            rows = list(pool.map(lambda run: grid.execute(run, list(sweep.overrides), sweep.analyze), runs))
     write_tables(sweep, rows)
-    failed = [row for row in rows if row["status"].startswith("failed")]
-    log(f"sweep {sweep.name}: {len(rows) - len(failed)} of {len(rows)} runs finished; tables in {sweep.root}")
+    finished = sum(row["status"] in ("done", "finished") for row in rows)
+    log(f"sweep {sweep.name}: {finished} of {len(rows)} runs finished; tables in {sweep.root}")
     return rows
