@@ -40,3 +40,12 @@ def wait_until_gone(pids: set[int], timeout: float) -> set[int]:
     while (left := {pid for pid in pids if alive(pid)}) and time.time() < deadline:
         time.sleep(0.1)
     return left
+
+
+def wait_for_checkpoint(process, run_dir: Path, timeout: float = 240) -> None:
+    """Waits until the run in ``run_dir`` has its first checkpoint and history (the checkpoint is
+    renamed into place before the history is written), failing if ``process`` ends or stalls."""
+    deadline = time.time() + timeout
+    while not ((run_dir / "checkpoint.pt").is_file() and (run_dir / "history.csv").is_file()):
+        assert process.poll() is None and time.time() < deadline, "the run ended or stalled"
+        time.sleep(0.05)

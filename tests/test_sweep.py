@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.processes import descendants, wait_for_checkpoint, wait_until_gone
 from torchrl_tce.experiments import load_sweep, plan_runs, run_sweep
 from torchrl_tce.sweep import main as sweep_main
 from torchrl_tce.trainers import ConfigError
@@ -53,11 +54,7 @@ def test_sweep_resumes_a_killed_run_and_never_repeats_a_finished_one(tmp_path):
     process = subprocess.Popen([sys.executable, "-m", "torchrl_tce.sweep", "--config", str(path)], cwd=ROOT,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        deadline = time.time() + 240
-        # the checkpoint is renamed into place before the history is written: wait for both
-        while not ((second.run_dir / "checkpoint.pt").is_file() and (second.run_dir / "history.csv").is_file()):
-            assert process.poll() is None and time.time() < deadline, "the sweep ended or stalled"
-            time.sleep(0.05)
+        wait_for_checkpoint(process, second.run_dir)
     finally:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait()
@@ -86,18 +83,13 @@ def test_sweep_resumes_a_killed_run_and_never_repeats_a_finished_one(tmp_path):
 
 
 def test_sigterm_stops_the_sweep_and_its_runs_which_resume_later(tmp_path, capsys):
-    from tests.processes import descendants, wait_until_gone
-
     path = write_sweep(tmp_path, overrides=["train.total_env_steps=400000", "policy.epochs=2", "critic.epochs=2",
                                             "eval.every_iters=0", "log.checkpoint_every_iters=1", "log.logger=none"])
     first, second = plan_runs(load_sweep(path))
     process = subprocess.Popen([sys.executable, "-m", "torchrl_tce.sweep", "--config", str(path)], cwd=ROOT,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.time() + 240
-        while not ((first.run_dir / "checkpoint.pt").is_file() and (first.run_dir / "history.csv").is_file()):
-            assert process.poll() is None and time.time() < deadline, "the sweep ended or stalled"
-            time.sleep(0.05)
+        wait_for_checkpoint(process, first.run_dir)
         runs = descendants(process.pid)
         assert runs  # the training process of the first run
         process.send_signal(signal.SIGTERM)

@@ -94,10 +94,9 @@ def test_sigterm_ends_a_run_with_its_workers_and_keeps_its_checkpoint(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
     from pathlib import Path
 
-    from tests.processes import descendants, wait_until_gone
+    from tests.processes import descendants, wait_for_checkpoint, wait_until_gone
 
     root = Path(__file__).resolve().parents[1]
     command = [sys.executable, "-m", "torchrl_tce.train", "--config", POINT_MASS, f"log.out_dir={tmp_path}",
@@ -106,10 +105,7 @@ def test_sigterm_ends_a_run_with_its_workers_and_keeps_its_checkpoint(tmp_path):
                "log.checkpoint_every_iters=1"]
     process = subprocess.Popen(command, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 240
-        while not ((tmp_path / "checkpoint.pt").is_file() and (tmp_path / "history.csv").is_file()):
-            assert process.poll() is None and time.time() < deadline, "the run ended or stalled"
-            time.sleep(0.05)
+        wait_for_checkpoint(process, tmp_path)
         workers = descendants(process.pid)
         assert len(workers) >= 2  # the two collector workers (and multiprocessing's resource tracker)
         process.send_signal(signal.SIGTERM)
