@@ -29,9 +29,8 @@ def main(argv: list[str] | None = None) -> int:
         sweep = load_sweep(args.config)
         if args.dry_run:
             for run in plan_runs(sweep):
-                resumes = not run.finished and (run.run_dir / "checkpoint.pt").is_file()
-                state = "finished" if run.finished else ("resume" if resumes else "new")
-                where = f" ({run.progress()})" if resumes else ""
+                state = "finished" if run.finished else ("resume" if run.resumable else "new")
+                where = f" ({run.progress()})" if run.resumable else ""
                 print(f"{state:8s} {run.algorithm:6s} {run.task} seed {run.seed} -> {run.run_dir}{where}")
             return 0
         if args.tables:

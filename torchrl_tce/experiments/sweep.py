@@ -89,6 +89,11 @@ class RunSpec:
     def finished(self) -> bool:
         return (self.run_dir / "final_eval.json").is_file()
 
+    @property
+    def resumable(self) -> bool:
+        """Started and killed before the end: a checkpoint without a final evaluation."""
+        return not self.finished and (self.run_dir / "checkpoint.pt").is_file()
+
     def progress(self) -> str:
         """How far the run is, from its last ``history.csv`` row: ``"40%, 320,000 / 800,000 env steps"``."""
         path = self.run_dir / "history.csv"
@@ -198,8 +203,7 @@ def _train(run: RunSpec, overrides: list[str], log, launch=_launch) -> dict:
     if run.finished:
         log(f"skip (finished): {run.run_dir}")
         return _result(run, "finished", 0.0)
-    resumed = (run.run_dir / "checkpoint.pt").is_file()
-    log(f"resume: {run.run_dir} ({run.progress()})" if resumed else f"start: {run.run_dir}")
+    log(f"resume: {run.run_dir} ({run.progress()})" if run.resumable else f"start: {run.run_dir}")
     run.run_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with open(run.run_dir / "sweep.log", "a") as out:
