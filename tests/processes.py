@@ -7,19 +7,22 @@ import time
 from pathlib import Path
 
 
-def _stat(pid: int) -> list[str] | None:
+def _live_stat(pid: int) -> list[str] | None:
+    """The ``/proc/<pid>/stat`` fields after the command name (state, parent, ...); ``None`` when
+    the process is gone or a zombie."""
     try:
         text = Path(f"/proc/{pid}/stat").read_text()
     except (FileNotFoundError, ProcessLookupError):
         return None
-    return text[text.rindex(")") + 2:].split()  # the fields after the command name
+    fields = text[text.rindex(")") + 2:].split()
+    return None if fields[0] == "Z" else fields
 
 
 def descendants(pid: int) -> set[int]:
     """Every live process below ``pid``."""
     parents = {}
     for entry in os.listdir("/proc"):
-        if entry.isdigit() and (fields := _stat(int(entry))) is not None and fields[0] != "Z":
+        if entry.isdigit() and (fields := _live_stat(int(entry))) is not None:
             parents[int(entry)] = int(fields[1])
     found, frontier = set(), {pid}
     while frontier:
@@ -30,8 +33,7 @@ def descendants(pid: int) -> set[int]:
 
 def alive(pid: int) -> bool:
     """``pid`` exists and is not a zombie."""
-    fields = _stat(pid)
-    return fields is not None and fields[0] != "Z"
+    return _live_stat(pid) is not None
 
 
 def wait_until_gone(pids: set[int], timeout: float) -> set[int]:

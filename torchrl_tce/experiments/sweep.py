@@ -374,7 +374,7 @@ class _LocalGrid:
         code = process.wait()
         with self.lock:
             self.processes.discard(process)
-        return None if self.stopping.is_set() else code
+        return None if self.stopping.is_set() and code != 0 else code  # a run that just finished is done
 
     def execute(self, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
         if self.stopping.is_set() and not run.finished:
