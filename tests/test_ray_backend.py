@@ -4,10 +4,20 @@ checkpoints and reports a dead collector."""
 
 from __future__ import annotations
 
+import csv
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
+from tests.processes import descendants, wait_for_checkpoint, wait_until_gone
+from torchrl_tce.experiments import load_sweep, plan_runs, run_sweep
 from torchrl_tce.trainers import load_config, make_trainer
+from torchrl_tce.trainers.checkpoint import load_checkpoint
 
 ray = pytest.importorskip("ray")
 
@@ -89,10 +99,6 @@ def test_a_dead_ray_collector_is_reported_and_the_finished_iterations_kept(tmp_p
 
 
 def test_a_sweep_runs_its_grid_as_ray_tasks_and_skips_finished_runs(tmp_path):
-    import csv
-
-    from torchrl_tce.experiments import load_sweep, run_sweep
-
     path = tmp_path / "sweep.yaml"
     path.write_text(
         "name: ray_smoke\n"
@@ -111,3 +117,54 @@ def test_a_sweep_runs_its_grid_as_ray_tasks_and_skips_finished_runs(tmp_path):
     assert [int(row["seed"]) for row in table] == [0, 1] and all(float(r["env_steps"]) == 1600 for r in table)  # one iteration
     again = run_sweep(sweep, log=lambda message: None)
     assert [row["status"] for row in again] == ["finished", "finished"]
+
+
+def test_sigterm_stops_a_ray_sweep_its_running_tasks_and_its_queued_ones(tmp_path):
+    """``kill`` on a Ray sweep: the running runs end at their last checkpoint with their
+    processes gone, the queued one never starts, the tables say ``stopped`` (exit 143)."""
+    root = Path(__file__).resolve().parents[1]
+    path = tmp_path / "sweep.yaml"
+    path.write_text(
+        "name: ray_stop\n"
+        f"out_dir: {tmp_path / 'sweeps'}\n"
+        "configs: [configs/tce_point_mass.yaml]\n"
+        "seeds: [0, 1, 2]\n"
+        "overrides: [train.total_env_steps=400000, policy.epochs=2, critic.epochs=2, eval.every_iters=0,"
+        " log.checkpoint_every_iters=1, log.logger=none, env.num_workers=1]\n"
+        "cores_per_run: 1\n"
+        "backend: ray\n"
+        "progress_every_min: 0.01\n"
+        # this module's Ray instance (2 CPUs): 2 tasks run, the third waits for a CPU
+        f"ray_address: {ray.get_runtime_context().gcs_address}\n")
+    first, second, queued = plan_runs(load_sweep(path))
+    process = subprocess.Popen([sys.executable, "-m", "torchrl_tce.sweep", "--config", str(path)], cwd=root,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_for_checkpoint(process, first.run_dir, timeout=300)
+        wait_for_checkpoint(process, second.run_dir, timeout=300)
+        # the training processes hang below this module's Ray workers, with their collector workers
+        runs = {pid for pid in descendants(os.getpid()) if str(load_sweep(path).root).encode() in _cmdline(pid)}
+        assert len(runs) == 2
+        runs |= set().union(*(descendants(pid) for pid in runs))
+        process.send_signal(signal.SIGTERM)
+        out, _ = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 128 + signal.SIGTERM, out[-2000:]
+    assert "stopping:" in out
+    assert f"progress: {first.run_dir} " in out and "/ 400,000 env steps" in out
+    assert wait_until_gone(runs, timeout=30) == set()
+    assert not queued.run_dir.exists()
+    with open(load_sweep(path).root / "results.csv", newline="") as handle:
+        assert [row["status"] for row in csv.DictReader(handle)] == ["stopped"] * 3
+    for run in (first, second):
+        assert load_checkpoint(run.run_dir / "checkpoint.pt")["iteration"] >= 1 and not run.finished
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as handle:
+            return handle.read()
+    except OSError:
+        return b""

@@ -330,6 +330,11 @@ def _table(path) -> dict:
         return {row["seed"]: row for row in csv.DictReader(handle)}
 
 
+def _seeds(path) -> list[str]:
+    with open(path, newline="") as handle:
+        return [row["seed"] for row in csv.DictReader(handle)]
+
+
 def test_a_sweep_file_keeps_the_rows_another_one_wrote_into_its_folder(tmp_path):
     """A grid spread over two sweep files (e.g. two machines) ends in one table of every run."""
     (first,) = plan_runs(load_sweep(write_sweep(tmp_path, seeds=[0])))
@@ -349,6 +354,11 @@ def test_a_sweep_file_keeps_the_rows_another_one_wrote_into_its_folder(tmp_path)
     with open(sweep.root / "histories.csv", newline="") as handle:
         assert sorted((r["seed"], float(r["eval_success"])) for r in csv.DictReader(handle)) == [
             ("0", 0.25), ("1", 0.75), ("2", 0.5)]
+    assert _seeds(sweep.root / "results.csv") == ["0", "2", "1"]  # a new run comes after the table's rows
+    # a sweep file run again rewrites its rows in place: the table's order stays (small diffs)
+    assert sweep_main(["--config", str(write_sweep(tmp_path, seeds=[2])), "--tables"]) == 0
+    assert _seeds(sweep.root / "results.csv") == ["0", "2", "1"]
+    assert _table(sweep.root / "results.csv")["2"]["status"] == "finished"
     # a run whose folder was removed leaves the tables
     for path in sorted(first.run_dir.iterdir()):
         path.unlink()

@@ -16,13 +16,15 @@ A sweep file (YAML)::
     analyze: false            # also run python -m torchrl_tce.analyze on every finished run
     backend: local            # ray: every run is a Ray task with cores_per_run CPUs
     ray_address: null         # with backend ray: a cluster to join (null: RAY_ADDRESS or local)
-    progress_every_min: 10    # local backend: log the running runs' env steps this often (0: never)
+    progress_every_min: 10    # log the running runs' env steps this often (0: never)
 
 Every run is ``python -m torchrl_tce.train`` in a process of its own, writing to
 ``<sweep>/<config>/<task>/seed<k>`` with ``resume=true``; a run is finished once it has
 written ``final_eval.json`` (never run again) and is resumed when it has a checkpoint only.
 With ``backend: ray`` the same commands run as Ray tasks (``num_cpus=cores_per_run``), so a
 cluster carries the grid; the sweep folder must then be on a file system every node sees.
+SIGTERM to the sweep (either backend) ends its runs in flight at their last checkpoint and
+starts no more.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -188,8 +191,20 @@ def _analyze(run: RunSpec, log) -> None:
 
 
 def _launch(command: list[str], out) -> int | None:
-    """Runs one training process to its end; its exit code (``None``: stopped by the sweep)."""
-    return subprocess.run(command, stdout=out, stderr=subprocess.STDOUT).returncode
+    """Runs one training process to its end; its exit code, or ``None`` when interrupted (a
+    cancelled Ray task gets a KeyboardInterrupt): the run is then terminated like a SIGTERM'd
+    one, ending at its last checkpoint with its collector workers shut down."""
+    process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        while True:
+            try:  # polled: Ray's interrupt is seen between two polls, never inside a blocking wait
+                return process.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                pass
+    except KeyboardInterrupt:
+        process.terminate()
+        process.wait()
+        return None
 
 
 def _execute(run: RunSpec, overrides: list[str], log, analyze: bool = False, launch=_launch) -> dict:
@@ -242,33 +257,37 @@ def _csv(rows: list[dict], fields: list[str]) -> str:
     return buffer.getvalue()
 
 
-def _rows_of_other_runs(root: Path, rows: list[dict]) -> list[dict]:
-    """The rows of the folder's ``results.csv`` for runs not in ``rows``: those another sweep file
-    wrote into the same folder (a grid spread over machines, a config added later). They are
-    read again from their run folders (a run finished since then gets its result); a row whose
-    folder is gone is dropped."""
+def _merged_rows(root: Path, rows: list[dict]) -> list[dict]:
+    """``rows`` merged into the folder's ``results.csv`` in the table's own order: a run already
+    there keeps its place with its new row, a new run comes after them. Rows of runs not in
+    ``rows`` (another sweep file wrote them into the same folder: a grid spread over machines, a
+    config added later) stay, read again from their run folders (a run finished since then gets
+    its result); a row whose folder is gone is dropped."""
+    ours = {Path(row["run_dir"]).resolve(): row for row in rows}
+    merged, placed = [], set()
     path = root / "results.csv"
-    if not path.is_file():
-        return []
-    ours = {Path(row["run_dir"]).resolve() for row in rows}
-    kept = []
-    with open(path, newline="") as handle:
-        for old in csv.DictReader(handle):
-            run_dir = Path(old["run_dir"])
-            if run_dir.resolve() in ours or not run_dir.is_dir():
-                continue
-            run = RunSpec(old["config"], old["task"], int(old["seed"]), run_dir, old["algorithm"])
-            status = "finished" if run.finished else "unfinished"
-            kept.append(_result(run, status, float(old["wall_s"] or 0.0)))
-    return kept
+    if path.is_file():
+        with open(path, newline="") as handle:
+            for old in csv.DictReader(handle):
+                run_dir = Path(old["run_dir"])
+                if (key := run_dir.resolve()) in ours:
+                    if key not in placed:
+                        merged.append(ours[key])
+                        placed.add(key)
+                elif run_dir.is_dir():
+                    run = RunSpec(old["config"], old["task"], int(old["seed"]), run_dir, old["algorithm"])
+                    status = "finished" if run.finished else "unfinished"
+                    merged.append(_result(run, status, float(old["wall_s"] or 0.0)))
+    return merged + [row for key, row in ours.items() if key not in placed]
 
 
 def write_tables(sweep: SweepConfig, rows: list[dict]) -> tuple[Path, Path]:
     """``results.csv`` (one row per run) and ``histories.csv`` (every history row of every run
     with a final evaluation, with its config, task and seed), both written atomically. A run
     without one keeps its row (no success) but not its partial curve. Rows of runs outside
-    ``rows`` already in the folder's tables (written by another sweep file) are kept."""
-    rows = list(rows) + _rows_of_other_runs(sweep.root, rows)
+    ``rows`` already in the folder's tables (written by another sweep file) are kept, and the
+    table's row order stays."""
+    rows = _merged_rows(sweep.root, rows)
     fields = list(RESULT_FIELDS)  # then the task metrics of the final evaluations (e.g. max_height)
     fields += sorted({key for row in rows for key in row} - set(fields))
     results = write_text_atomic(_csv(rows, fields), sweep.root / "results.csv")
@@ -307,21 +326,56 @@ def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
         ray.init(address=sweep.ray_address, include_dashboard=False, log_to_driver=False)
     cwd = Path.cwd()
     task = ray.remote(num_cpus=sweep.cores_per_run)(_execute_in)
-    futures = []
-    for run in runs:
-        absolute = RunSpec(str(cwd / run.config), run.task, run.seed, cwd / run.run_dir, run.algorithm,
-                           run.total_env_steps)
-        futures.append(task.remote(str(cwd), absolute, list(sweep.overrides), sweep.analyze))
-    rows = []
-    for run, row in zip(runs, ray.get(futures)):
-        log(f"{row['status']}: {run.run_dir} ({row['wall_s']:.0f} s)")
-        rows.append(row)
+    absolute = [RunSpec(str(cwd / run.config), run.task, run.seed, cwd / run.run_dir, run.algorithm,
+                        run.total_env_steps) for run in runs]
+    pending = {task.remote(str(cwd), run, list(sweep.overrides), sweep.analyze): index
+               for index, run in enumerate(absolute)}
+    rows: list[dict | None] = [None] * len(runs)
+    stop, cancelled = threading.Event(), False
+    every_s = 60 * sweep.progress_every_min
+    next_progress = time.monotonic() + every_s
+    with _on_sigterm(stop.set):
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            if every_s > 0 and time.monotonic() >= next_progress:
+                next_progress = time.monotonic() + every_s
+                for index in sorted(pending.values()):  # those with a history: started now or by an earlier sweep
+                    if (absolute[index].run_dir / "history.csv").is_file():
+                        log(f"progress: {runs[index].run_dir} {absolute[index].progress()}")
+            if stop.is_set() and not cancelled:
+                cancelled = True
+                log(f"stopping: the runs in flight end at their last checkpoint, {len(pending)} task(s) "
+                    "cancelled; the sweep resumes them when started again")
+                for future in pending:
+                    ray.cancel(future)  # a running task gets a KeyboardInterrupt (see _launch)
+            for future in ready:
+                index = pending.pop(future)
+                try:
+                    rows[index] = ray.get(future)
+                except ray.exceptions.TaskCancelledError:  # cancelled before it started
+                    run = absolute[index]
+                    rows[index] = _result(run, "finished" if run.finished else "stopped", 0.0)
+                log(f"{rows[index]['status']}: {runs[index].run_dir} ({rows[index]['wall_s']:.0f} s)")
     return rows
 
 
 def _execute_in(cwd: str, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
     os.chdir(cwd)  # the run's relative paths (configs' bases, task assets) resolve as locally
     return _execute(run, overrides, lambda message: None, analyze)
+
+
+@contextmanager
+def _on_sigterm(callback):
+    """Calls ``callback`` on SIGTERM within the block; the previous handler comes back after it.
+    Only the main thread can install one, elsewhere the block runs without."""
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, lambda signum, frame: callback())
+    try:
+        yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 class _LocalGrid:
@@ -335,19 +389,17 @@ class _LocalGrid:
         self.processes: set[subprocess.Popen] = set()
         self.lock = threading.Lock()
         self.done, self.stopping = threading.Event(), threading.Event()
-        self._previous_handler = None
+        self._handler = _on_sigterm(self.stop)
 
     def __enter__(self) -> _LocalGrid:
         if self.every_s > 0:
             threading.Thread(target=self._progress, daemon=True).start()
-        if threading.current_thread() is threading.main_thread():  # signal handlers live there only
-            self._previous_handler = signal.signal(signal.SIGTERM, lambda signum, frame: self.stop())
+        self._handler.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
         self.done.set()
-        if self._previous_handler is not None:
-            signal.signal(signal.SIGTERM, self._previous_handler)
+        self._handler.__exit__(*exc)
 
     def _progress(self) -> None:
         while not self.done.wait(self.every_s):
