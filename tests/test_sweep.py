@@ -157,10 +157,31 @@ def test_a_sweep_logs_the_progress_of_its_runs_in_flight(tmp_path, monkeypatch):
     run_sweep(load_sweep(write_sweep(tmp_path, seeds=[0], progress_every_min=0.002)), log=messages.append)
     progress = [m for m in messages if m.startswith("progress: ")]
     assert any(m.endswith("25%, 4,000 / 16,000 env steps") for m in progress)
-    assert progress[-1].endswith("75%, 12,000 / 16,000 env steps")
+    assert any("75%, 12,000 / 16,000 env steps, " in m and m.endswith(" left") for m in progress)
     count = len(messages)
     time.sleep(0.3)
     assert len(messages) == count  # nothing is logged once the sweep is over
+
+
+def test_progress_reports_the_rate_since_the_last_report_and_the_time_left(tmp_path):
+    from torchrl_tce.experiments.sweep import RunSpec, _ProgressLog
+
+    run = RunSpec("c.yaml", "t", 0, tmp_path, "tce", total_env_steps=800_000)
+    now, lines = [0.0], []
+    progress = _ProgressLog(lines.append, clock=lambda: now[0])
+
+    def report_at(seconds, steps):
+        (tmp_path / "history.csv").write_text(f"iteration,env_steps\n1,{steps}\n")
+        now[0] = seconds
+        progress.report(run)
+        return lines[-1].removeprefix(f"progress: {tmp_path} ")
+
+    assert report_at(100.0, 100_000) == "12%, 100,000 / 800,000 env steps"  # no rate from one report
+    # 60,000 steps in 1800 s: 120,000 per hour, 640,000 left: 5 h 20 min
+    assert report_at(1900.0, 160_000) == "20%, 160,000 / 800,000 env steps, 120,000 env steps/h, about 5 h 20 min left"
+    assert report_at(2500.0, 160_000) == "20%, 160,000 / 800,000 env steps"  # no step since: no rate
+    assert report_at(2800.0, 790_000).endswith("7,560,000 env steps/h, about 5 s left")
+    assert report_at(2900.0, 800_000).endswith("360,000 env steps/h, about 0 s left")
 
 
 def write_fake_sweep(root: Path, methods: dict[str, torch.Tensor]) -> None:

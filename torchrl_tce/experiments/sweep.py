@@ -16,7 +16,7 @@ A sweep file (YAML)::
     analyze: false            # also run python -m torchrl_tce.analyze on every finished run
     backend: local            # ray: every run is a Ray task with cores_per_run CPUs
     ray_address: null         # with backend ray: a cluster to join (null: RAY_ADDRESS or local)
-    progress_every_min: 10    # log the running runs' env steps this often (0: never)
+    progress_every_min: 10    # log the running runs' env steps, rate and time left this often (0: never)
 
 Every run is ``python -m torchrl_tce.train`` in a process of its own, writing to
 ``<sweep>/<config>/<task>/seed<k>`` with ``resume=true``; a run is finished once it has
@@ -97,11 +97,16 @@ class RunSpec:
         """Started and killed before the end: a checkpoint without a final evaluation."""
         return not self.finished and (self.run_dir / "checkpoint.pt").is_file()
 
-    def progress(self) -> str:
-        """How far the run is, from its last ``history.csv`` row: ``"40%, 320,000 / 800,000 env steps"``."""
+    @property
+    def env_steps_done(self) -> int:
+        """The env steps of the last ``history.csv`` row (0 before the first iteration)."""
         path = self.run_dir / "history.csv"
         rows = read_history(path) if path.is_file() else []
-        done = int(rows[-1]["env_steps"]) if rows else 0
+        return int(rows[-1]["env_steps"]) if rows else 0
+
+    def progress(self) -> str:
+        """How far the run is, from its last ``history.csv`` row: ``"40%, 320,000 / 800,000 env steps"``."""
+        done = self.env_steps_done
         if not self.total_env_steps:
             return f"{done:,} env steps"
         return f"{done / self.total_env_steps:.0%}, {done:,} / {self.total_env_steps:,} env steps"
@@ -332,7 +337,7 @@ def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
                for index, run in enumerate(absolute)}
     rows: list[dict | None] = [None] * len(runs)
     stop, cancelled = threading.Event(), False
-    every_s = 60 * sweep.progress_every_min
+    every_s, progress = 60 * sweep.progress_every_min, _ProgressLog(log)
     next_progress = time.monotonic() + every_s
     with _on_sigterm(stop.set):
         while pending:
@@ -340,8 +345,8 @@ def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
             if every_s > 0 and time.monotonic() >= next_progress:
                 next_progress = time.monotonic() + every_s
                 for index in sorted(pending.values()):  # those with a history: started now or by an earlier sweep
-                    if (absolute[index].run_dir / "history.csv").is_file():
-                        log(f"progress: {runs[index].run_dir} {absolute[index].progress()}")
+                    if (runs[index].run_dir / "history.csv").is_file():
+                        progress.report(runs[index])
             if stop.is_set() and not cancelled:
                 cancelled = True
                 log(f"stopping: the runs in flight end at their last checkpoint, {len(pending)} task(s) "
@@ -362,6 +367,34 @@ def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log) -> list[dict]:
 def _execute_in(cwd: str, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
     os.chdir(cwd)  # the run's relative paths (configs' bases, task assets) resolve as locally
     return _execute(run, overrides, lambda message: None, analyze)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
+
+
+class _ProgressLog:
+    """Logs how far runs are; from a run's second report on, with its env steps per hour since
+    the report before and the time left at that rate."""
+
+    def __init__(self, log, clock=time.monotonic):
+        self.log, self.clock = log, clock
+        self.last: dict[Path, tuple[float, int]] = {}
+
+    def report(self, run: RunSpec) -> None:
+        now, done = self.clock(), run.env_steps_done
+        line = f"progress: {run.run_dir} {run.progress()}"
+        before = self.last.get(run.run_dir)
+        if before is not None and done > before[1] and now > before[0]:
+            rate = (done - before[1]) / (now - before[0])
+            line += f", {rate * 3600:,.0f} env steps/h"
+            if run.total_env_steps:
+                line += f", about {_duration(max(run.total_env_steps - done, 0) / rate)} left"
+        self.last[run.run_dir] = (now, done)
+        self.log(line)
 
 
 @contextmanager
@@ -402,11 +435,12 @@ class _LocalGrid:
         self._handler.__exit__(*exc)
 
     def _progress(self) -> None:
+        progress = _ProgressLog(self.log)
         while not self.done.wait(self.every_s):
             with self.lock:
                 runs = list(self.running.values())
             for run in runs:
-                self.log(f"progress: {run.run_dir} {run.progress()}")
+                progress.report(run)
 
     def stop(self) -> None:
         with self.lock:
