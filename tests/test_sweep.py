@@ -412,13 +412,15 @@ def test_results_table_carries_the_task_metrics(tmp_path):
     from torchrl_tce.experiments.sweep import RunSpec, _result, write_tables
 
     rows = []
+    machines = {0: [{"machine": "A", "train_seconds": 30.0}, {"machine": "B", "train_seconds": 90.0}], 1: []}
     for seed, height in ((0, 1.61), (1, 1.72)):
         run_dir = tmp_path / f"run{seed}"
         run_dir.mkdir()
         (run_dir / "final_eval.json").write_text(json.dumps(
             {"env": "hopper_jump_sparse", "algorithm": "tce", "seed": seed, "env_steps": 100, "iteration": 1,
              "episodes": 2, "eval_seed": 777, "success": 0.0, "return": 5.0, "max_height": height,
-             "goal_dist": 0.3, "per_episode": {"success": [0.0, 0.0], "return": [4.0, 6.0]}}))
+             "goal_dist": 0.3, "machines": machines[seed],
+             "per_episode": {"success": [0.0, 0.0], "return": [4.0, 6.0]}}))
         rows.append(_result(RunSpec("configs/tce_hopper_jump_sparse.yaml", "hopper_jump_sparse", seed, run_dir,
                                     "tce"), "done", 1.0))
     results, _ = write_tables(SimpleNamespace(root=tmp_path), rows)
@@ -427,6 +429,8 @@ def test_results_table_carries_the_task_metrics(tmp_path):
     assert [float(r["max_height"]) for r in table] == [1.61, 1.72]
     assert {"goal_dist", "success", "return"} <= set(table[0])
     assert "per_episode" not in table[0]  # the per-episode lists stay in the run's own file
+    assert [r["machine"] for r in table] == ["A (25%); B (75%)", ""]  # each machine's share of the time
+    assert "machines" not in table[0]
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "configs/sweeps").glob("*.yaml")), ids=lambda p: p.stem)

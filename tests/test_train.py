@@ -16,6 +16,7 @@ from torchrl_tce import plot
 from torchrl_tce.train import main as train_main
 from torchrl_tce.trainers import ConfigError, TCETrainer, load_config, make_tce
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic
+from torchrl_tce.trainers.machine import describe_machine
 from torchrl_tce.trainers.plotting import read_history
 
 POINT_MASS = "configs/tce_point_mass.yaml"
@@ -149,12 +150,16 @@ def test_unstable_training_episodes_are_counted(tmp_path, monkeypatch):
     assert sum(counts) in blown_up.values()
 
 
-def test_time_limit_stops_evaluates_and_resumes(tmp_path, capsys):
+def test_time_limit_stops_evaluates_and_resumes(tmp_path, capsys, monkeypatch):
     """``train.time_limit_h`` ends the run after the iteration that used it up, with the
-    checkpoint and the final evaluation of a finished run; a larger limit continues it."""
+    checkpoint and the final evaluation of a finished run; a larger limit continues it. The
+    training time of each piece is kept per machine (here the resumed piece runs "elsewhere")."""
+    import torchrl_tce.trainers.base as base
+
     common = ("train.episodes_per_iter=8", "train.total_env_steps=1200", "policy.epochs=2",
               "critic.epochs=2", "eval.every_iters=2", "eval.episodes=2", "eval.final_episodes=2",
               "log.checkpoint_every_iters=5")
+    monkeypatch.setattr(base, "describe_machine", lambda device: "machine A")
     history = TCETrainer(config(tmp_path, *common, "train.time_limit_h=1e-9")).train()
     assert [row["iteration"] for row in history] == [1]
     assert history[0]["eval_return"] is not None  # the last iteration is evaluated
@@ -168,10 +173,31 @@ def test_time_limit_stops_evaluates_and_resumes(tmp_path, capsys):
     assert again.train() == history
     assert "is used up" in capsys.readouterr().out
     # no limit: the run goes on to its budget, its time summed over both pieces
+    monkeypatch.setattr(base, "describe_machine", lambda device: "machine B")
     resumed = TCETrainer(config(tmp_path, *common, "resume=true"))
     assert [row["iteration"] for row in resumed.train()] == [1, 2, 3]
     assert resumed.train_seconds > saved["train_seconds"]
-    assert json.loads((tmp_path / "final_eval.json").read_text())["env_steps"] == 1200
+    final = json.loads((tmp_path / "final_eval.json").read_text())
+    assert final["env_steps"] == 1200
+    (a, first), (b, second) = [(entry["machine"], entry["train_seconds"]) for entry in final["machines"]]
+    assert (a, b) == ("machine A", "machine B")
+    assert first == round(saved["train_seconds"], 1) and second > 0
+    assert first + second == pytest.approx(final["train_seconds"], abs=0.11)
+
+
+def test_a_checkpoint_without_machines_keeps_its_time_as_unrecorded(tmp_path):
+    common = ("train.episodes_per_iter=8", "policy.epochs=2", "critic.epochs=2", "eval.every_iters=0",
+              "eval.final_episodes=2")
+    TCETrainer(config(tmp_path, *common, "train.total_env_steps=400")).train()
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    old_seconds = state["train_seconds"]
+    del state["machines"]  # as written before machines were recorded
+    save_atomic(state, tmp_path / "checkpoint.pt")
+    resumed = TCETrainer(config(tmp_path, *common, "train.total_env_steps=800", "resume=true"))
+    resumed.train()
+    (unrecorded, here) = json.loads((tmp_path / "final_eval.json").read_text())["machines"]
+    assert unrecorded == {"machine": "unrecorded", "train_seconds": round(old_seconds, 1)}
+    assert here["machine"] == describe_machine("cpu") and here["train_seconds"] > 0
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
@@ -354,3 +380,19 @@ def test_builder_gives_the_trainers_components(tmp_path):
     # the trainer's CPU collection policy is a copy, synchronised with the learner
     assert trainer.collect_policy is not trainer.policy
     assert next(trainer.collect_policy.parameters()).device.type == "cpu"
+
+
+def test_the_machine_is_named_by_its_cpu_and_cores():
+    import os
+    import re
+    from pathlib import Path
+
+    from torchrl_tce.trainers.machine import summary
+
+    text = describe_machine("cpu")
+    assert text.endswith(f", {len(os.sched_getaffinity(0))} cores")
+    cpuinfo = Path("/proc/cpuinfo").read_text()
+    if (model := re.search(r"^model name\s*:\s*(.+)$", cpuinfo, re.M)) is not None:
+        family = re.search(r"^cpu family\s*:\s*(\d+)$", cpuinfo, re.M).group(1)
+        assert text.startswith(f"{model.group(1).strip()} (family {family}, model ")
+    assert summary([]) == "" and summary([{"machine": text, "train_seconds": 5.0}]) == text

@@ -47,14 +47,16 @@ from omegaconf import OmegaConf
 
 from torchrl_tce.trainers.checkpoint import write_text_atomic
 from torchrl_tce.trainers.config import ConfigError, load_config
+from torchrl_tce.trainers.machine import summary as machine_summary
 from torchrl_tce.trainers.plotting import read_history
 
 __all__ = ["RunSpec", "SweepConfig", "load_sweep", "plan_runs", "run_sweep", "write_finished_tables"]
 
 # wall_s: this sweep's process time for the run (0 when skipped); train_s: the run's own training
-# time from its final_eval.json, summed over every piece it was trained in
+# time from its final_eval.json, summed over every piece it was trained in; machine: where that
+# time was spent (each machine's share when several)
 RESULT_FIELDS = ["config", "algorithm", "task", "seed", "status", "env_steps", "success", "return",
-                 "train_s", "wall_s", "run_dir"]
+                 "train_s", "wall_s", "machine", "run_dir"]
 
 
 @dataclass
@@ -247,9 +249,9 @@ def _result(run: RunSpec, status: str, wall: float) -> dict:
     if run.finished:
         final = json.loads((run.run_dir / "final_eval.json").read_text())
         row.update(env_steps=final["env_steps"], success=final["success"], train_s=final.get("train_seconds"),
-                   **{"return": final["return"]})
+                   machine=machine_summary(final.get("machines", [])), **{"return": final["return"]})
         known = {"env", "algorithm", "seed", "env_steps", "iteration", "episodes", "eval_seed", "success", "return",
-                 "train_seconds", "per_episode"}
+                 "train_seconds", "machines", "per_episode"}
         row.update({key: value for key, value in final.items() if key not in known})  # task metrics
     return row
 

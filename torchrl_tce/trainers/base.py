@@ -24,6 +24,7 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 from torchrl_tce.trainers.checkpoint import load_checkpoint, save_atomic, write_text_atomic
 from torchrl_tce.trainers.config import RunConfig, to_dict
 from torchrl_tce.trainers.interaction import FAILURE_FLAGS, make_interaction
+from torchrl_tce.trainers.machine import UNRECORDED, add_time, describe_machine
 from torchrl_tce.trainers.plotting import plot_learning_curve
 
 #: the envs' dtype: collection and evaluation run a policy copy in it (train.dtype: the learner's)
@@ -109,6 +110,9 @@ class Trainer:
         self.env_steps = 0
         #: training wall time so far (collection, update, evaluation; over resumed pieces)
         self.train_seconds = 0.0
+        #: that time per machine trained on (see :mod:`~torchrl_tce.trainers.machine`)
+        self.machines: list[dict[str, Any]] = []
+        self._machine = describe_machine(self.device)
         self.history: list[dict[str, Any]] = []
         self.logger = None
         self._logger_state = None
@@ -211,6 +215,7 @@ class Trainer:
             "iteration": self.iteration,
             "env_steps": self.env_steps,
             "train_seconds": self.train_seconds,
+            "machines": self.machines,
             "history": self.history,
             "torch_rng": torch.get_rng_state(),
             "logger": self.logger.state_dict() if hasattr(self.logger, "state_dict") else None,
@@ -221,6 +226,9 @@ class Trainer:
         self.iteration = int(state["iteration"])
         self.env_steps = int(state["env_steps"])
         self.train_seconds = float(state.get("train_seconds", 0.0))
+        self.machines = [dict(entry) for entry in state.get("machines", [])]
+        if not self.machines and self.train_seconds > 0:  # a checkpoint from before machines were recorded
+            self.machines = [{"machine": UNRECORDED, "train_seconds": self.train_seconds}]
         self.history = list(state["history"])
         torch.set_rng_state(state["torch_rng"])
         self._logger_state = state.get("logger")
@@ -366,7 +374,9 @@ class Trainer:
                 bar.update(steps)
                 shown = row["eval_success"] if row["eval_success"] is not None else row["train_success"]
                 bar.set_postfix(it=self.iteration, success=f"{shown:.2f}", ret=f"{ret:.1f}")
-                self.train_seconds += time.perf_counter() - start
+                elapsed = time.perf_counter() - start
+                self.train_seconds += elapsed
+                add_time(self.machines, self._machine, elapsed)
                 if last or self.iteration % cfg.log.checkpoint_every_iters == 0:
                     self.save_checkpoint()
                 else:
@@ -417,7 +427,7 @@ class Trainer:
         """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
         drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
         ``final_eval.json`` with the run's training time (``train_seconds``: collection, updates
-        and evaluations, summed over resumed pieces), its count of training episodes that
+        and evaluations, summed over resumed pieces; ``machines``: that time per machine), its count of training episodes that
         ended unstable or on an invalid action (``train_unstable_episodes``,
         ``train_invalid_action_episodes``) and every episode's success, return and task metrics
         (``per_episode``, lists in the order of the contexts drawn from the seed)."""
@@ -427,6 +437,7 @@ class Trainer:
                   "env_steps": self.env_steps, "iteration": self.iteration,
                   "episodes": cfg.final_episodes, "eval_seed": cfg.final_seed,
                   "train_seconds": round(self.train_seconds, 1),
+                  "machines": [{**entry, "train_seconds": round(entry["train_seconds"], 1)} for entry in self.machines],
                   **{f"train_{flag}_episodes": self.failed_episodes(flag) for flag in FAILURE_FLAGS},
                   **measured}
         write_text_atomic(json.dumps(result, indent=2) + "\n", self.out_dir / "final_eval.json")
