@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -308,8 +309,6 @@ def test_a_partial_aggregate_leaves_unfinished_methods_out_of_the_statistics(tmp
 
 
 def test_tables_of_the_finished_runs_without_training(tmp_path, capsys):
-    import json
-
     from torchrl_tce.aggregate import main as aggregate_main
 
     path = write_sweep(tmp_path, seeds=[0, 1])
@@ -337,7 +336,6 @@ def test_tables_of_the_finished_runs_without_training(tmp_path, capsys):
 
 
 def _fake_finished(run, success: float) -> None:
-    import json
 
     run.run_dir.mkdir(parents=True, exist_ok=True)
     (run.run_dir / "history.csv").write_text(f"iteration,env_steps,eval_success\n1,400,{success}\n")
@@ -406,7 +404,6 @@ def test_sweep_analyzes_its_runs_into_a_smoothness_table(tmp_path):
 
 def test_results_table_carries_the_task_metrics(tmp_path):
     """A task with episode measures (hopper jump) gets them as columns of results.csv."""
-    import json
     from types import SimpleNamespace
 
     from torchrl_tce.experiments.sweep import RunSpec, _result, write_tables
@@ -444,3 +441,21 @@ def test_shipped_sweeps_plan_distinct_runs_of_their_grid(path, monkeypatch):
     assert len(runs) == len(sweep.configs) * len(tasks) * len(sweep.seeds)
     assert len({run.run_dir for run in runs}) == len(runs)
     assert all(run.run_dir.is_relative_to(sweep.root) for run in runs)
+
+
+def test_per_task_table_names_the_machines_of_each_methods_training_time(tmp_path):
+    from torchrl_tce.experiments.aggregate import per_task_table
+
+    machines = {("a", 0): [{"machine": "A", "train_seconds": 60.0}],
+                ("a", 1): [{"machine": "A", "train_seconds": 30.0}, {"machine": "B", "train_seconds": 90.0}],
+                ("b", 0): [], ("c", 0): [{"machine": "C", "train_seconds": 10.0}]}
+    rows = []
+    for (method, seed), entries in machines.items():
+        run_dir = tmp_path / method / str(seed)
+        run_dir.mkdir(parents=True)
+        (run_dir / "final_eval.json").write_text(json.dumps({"success": 0.5, "machines": entries}))
+        rows.append({"config": method, "task": "t", "seed": str(seed), "success": "0.5",
+                     "train_s": str(sum(e["train_seconds"] for e in entries)), "run_dir": str(run_dir)})
+    lines = per_task_table(rows, ["a", "b", "c"]).splitlines()
+    assert lines[-1] == "| trained on (share of that time) | A (50%); B (50%) | - | C |"
+    assert "trained on" not in per_task_table(rows[2:3], ["b"])  # nothing recorded: no line

@@ -15,6 +15,8 @@ import torch
 from torchrl_tce.evaluation.statistics import Interval, performance_profile, stratified_bootstrap
 from torchrl_tce.experiments.sweep import task_slug
 from torchrl_tce.trainers.checkpoint import write_text_atomic
+from torchrl_tce.trainers.machine import add_time
+from torchrl_tce.trainers.machine import summary as machine_summary
 
 __all__ = ["aggregate_sweep", "curve_scores", "final_scores", "per_task_table", "plot_task_curves", "read_rows"]
 
@@ -234,7 +236,22 @@ def per_task_table(rows: list[dict], methods: list[str]) -> str:
         minutes = [m for r in rows if r["config"] == method and (m := _train_minutes(r)) is not None]
         times.append(f"{sum(minutes) / len(minutes):.1f}" if minutes else "-")
     lines.append("| training time per run (min, mean) | " + " | ".join(times) + " |")
+    machines = [_machine_shares(rows, method) for method in methods]
+    if any(machines):  # runs from before machines were recorded have none
+        lines.append("| trained on (share of that time) | " + " | ".join(m or "-" for m in machines) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _machine_shares(rows: list[dict], method: str) -> str:
+    """The machines a method's finished runs trained on (their ``final_eval.json``), each with
+    its share of the method's training time: wall times compare only on one machine."""
+    seconds: list[dict] = []
+    for row in rows:
+        path = Path(row["run_dir"]) / "final_eval.json"
+        if row["config"] == method and _number(row.get("success")) is not None and path.is_file():
+            for entry in json.loads(path.read_text()).get("machines", []):
+                add_time(seconds, entry["machine"], entry["train_seconds"])
+    return machine_summary(seconds)
 
 
 def _runs_of(histories: list[dict], method: str, task: str) -> dict[str, list[dict]]:
