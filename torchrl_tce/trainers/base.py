@@ -427,10 +427,11 @@ class Trainer:
         """Deterministic evaluation of the current policy on ``eval.final_episodes`` episodes
         drawn from ``eval.final_seed`` (the same contexts for every run), written atomically to
         ``final_eval.json`` with the run's training time (``train_seconds``: collection, updates
-        and evaluations, summed over resumed pieces; ``machines``: that time per machine), its count of training episodes that
-        ended unstable or on an invalid action (``train_unstable_episodes``,
-        ``train_invalid_action_episodes``) and every episode's success, return and task metrics
-        (``per_episode``, lists in the order of the contexts drawn from the seed)."""
+        and evaluations, summed over resumed pieces; ``machines``: that time per machine), its
+        count of training episodes that ended unstable or on an invalid action
+        (``train_unstable_episodes``, ``train_invalid_action_episodes``) and every episode's
+        success, return and task metrics (``per_episode``, lists in the order of the contexts
+        drawn from the seed)."""
         cfg = self.cfg.eval
         measured = self.evaluate_episodes(episodes=cfg.final_episodes, seed=cfg.final_seed, per_episode=True)
         result = {"env": self.cfg.env.name, "algorithm": self.cfg.algorithm, "seed": self.cfg.seed,

@@ -1,6 +1,7 @@
 """The machine a run trains on, recorded with the training time spent on it: a run resumed
 across machines of different speeds (or a sweep spread over them) has wall times that compare
-only per machine."""
+only per machine. It is the learner's machine; Ray collectors elsewhere in a cluster are not
+named."""
 
 from __future__ import annotations
 
