@@ -106,9 +106,10 @@ class RunSpec:
         rows = read_history(path) if path.is_file() else []
         return int(rows[-1]["env_steps"]) if rows else 0
 
-    def progress(self) -> str:
-        """How far the run is, from its last ``history.csv`` row: ``"40%, 320,000 / 800,000 env steps"``."""
-        done = self.env_steps_done
+    def progress(self, done: int | None = None) -> str:
+        """How far the run is, from its last ``history.csv`` row (or ``done`` env steps):
+        ``"40%, 320,000 / 800,000 env steps"``."""
+        done = self.env_steps_done if done is None else done
         if not self.total_env_steps:
             return f"{done:,} env steps"
         return f"{done / self.total_env_steps:.0%}, {done:,} / {self.total_env_steps:,} env steps"
@@ -388,7 +389,7 @@ class _ProgressLog:
 
     def report(self, run: RunSpec) -> None:
         now, done = self.clock(), run.env_steps_done
-        line = f"progress: {run.run_dir} {run.progress()}"
+        line = f"progress: {run.run_dir} {run.progress(done)}"
         before = self.last.get(run.run_dir)
         if before is not None and done > before[1] and now > before[0]:
             rate = (done - before[1]) / (now - before[0])
