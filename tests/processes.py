@@ -31,6 +31,14 @@ def descendants(pid: int) -> set[int]:
     return found
 
 
+def cmdline(pid: int) -> bytes:
+    """The process's command line (NUL-separated arguments); empty once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 def alive(pid: int) -> bool:
     """``pid`` exists and is not a zombie."""
     return _live_stat(pid) is not None

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.processes import descendants, wait_for_checkpoint, wait_until_gone
+from tests.processes import cmdline, descendants, wait_for_checkpoint, wait_until_gone
 from torchrl_tce.experiments import load_sweep, plan_runs, run_sweep
 from torchrl_tce.trainers import load_config, make_trainer
 from torchrl_tce.trainers.checkpoint import load_checkpoint
@@ -143,7 +143,7 @@ def test_sigterm_stops_a_ray_sweep_its_running_tasks_and_its_queued_ones(tmp_pat
         wait_for_checkpoint(process, first.run_dir, timeout=300)
         wait_for_checkpoint(process, second.run_dir, timeout=300)
         # the training processes hang below this module's Ray workers, with their collector workers
-        runs = {pid for pid in descendants(os.getpid()) if str(load_sweep(path).root).encode() in _cmdline(pid)}
+        runs = {pid for pid in descendants(os.getpid()) if str(load_sweep(path).root).encode() in cmdline(pid)}
         assert len(runs) == 2
         runs |= set().union(*(descendants(pid) for pid in runs))
         process.send_signal(signal.SIGTERM)
@@ -160,11 +160,3 @@ def test_sigterm_stops_a_ray_sweep_its_running_tasks_and_its_queued_ones(tmp_pat
         assert [row["status"] for row in csv.DictReader(handle)] == ["stopped"] * 3
     for run in (first, second):
         assert load_checkpoint(run.run_dir / "checkpoint.pt")["iteration"] >= 1 and not run.finished
-
-
-def _cmdline(pid: int) -> bytes:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as handle:
-            return handle.read()
-    except OSError:
-        return b""

@@ -336,7 +336,6 @@ def test_tables_of_the_finished_runs_without_training(tmp_path, capsys):
 
 
 def _fake_finished(run, success: float) -> None:
-
     run.run_dir.mkdir(parents=True, exist_ok=True)
     (run.run_dir / "history.csv").write_text(f"iteration,env_steps,eval_success\n1,400,{success}\n")
     (run.run_dir / "final_eval.json").write_text(json.dumps(

@@ -416,8 +416,8 @@ def _on_sigterm(callback):
 
 class _LocalGrid:
     """The local backend's runs in flight: logs their env steps every ``every_s`` seconds (a
-    daemon thread) and, on SIGTERM to the sweep, terminates them (each keeps its last checkpoint)
-    and starts no more."""
+    daemon thread); :meth:`stop` (the sweep's SIGTERM) terminates them (each keeps its last
+    checkpoint) and starts no more."""
 
     def __init__(self, every_s: float, log):
         self.every_s, self.log = every_s, log
@@ -425,17 +425,14 @@ class _LocalGrid:
         self.processes: set[subprocess.Popen] = set()
         self.lock = threading.Lock()
         self.done, self.stopping = threading.Event(), threading.Event()
-        self._handler = _on_sigterm(self.stop)
 
     def __enter__(self) -> _LocalGrid:
         if self.every_s > 0:
             threading.Thread(target=self._progress, daemon=True).start()
-        self._handler.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
         self.done.set()
-        self._handler.__exit__(*exc)
 
     def _progress(self) -> None:
         progress = _ProgressLog(self.log)
@@ -486,7 +483,7 @@ def run_sweep(sweep: SweepConfig, log=print) -> list[dict]:
     if sweep.backend == "ray":
         rows = _run_on_ray(sweep, runs, log)
     else:
-        with _LocalGrid(60 * sweep.progress_every_min, log) as grid, \
+        with _LocalGrid(60 * sweep.progress_every_min, log) as grid, _on_sigterm(grid.stop), \
                 ThreadPoolExecutor(max_workers=_parallel(sweep)) as pool:
             rows = list(pool.map(lambda run: grid.execute(run, list(sweep.overrides), sweep.analyze), runs))
     write_tables(sweep, rows)
