@@ -468,14 +468,16 @@ def test_step_trainers_resume_from_their_checkpoint(tmp_path, name):
 # ---------------------------------------------------------------- learning
 
 
-@pytest.mark.parametrize("name, margin", [("ppo", 3.0), ("trpl", 3.0), ("gsde", 4.0), ("sac", 8.0),
-                                          ("pink", 6.0)])
-def test_step_algorithm_learns_the_point_mass(tmp_path, name, margin):
-    """Deterministic return on the same goals, before and after a CI-sized run (measured, mean
-    of the two goal sets: -18.8 -> -11.7 ppo, -12.3 trpl, -11.8 gsde at 30k steps; -24.4 -> -6.6
-    sac, -10.8 pink at 8k steps. The smaller goal set's gain over seeds 0-2: ppo 3.4-5.0, trpl
-    3.7-6.8, gsde 5.4-5.9)."""
-    trainer = make_trainer(config(name, tmp_path, "eval.every_iters=0"))
+@pytest.mark.parametrize("name, margin, steps", [("ppo", 3.0, 40_000), ("trpl", 3.0, 30_000),
+                                                 ("gsde", 4.0, 30_000), ("sac", 8.0, 8000),
+                                                 ("pink", 6.0, 8000)])
+def test_step_algorithm_learns_the_point_mass(tmp_path, name, margin, steps):
+    """Deterministic return on the same goals, before and after a CI-sized run with 10 copies
+    of the task stepped as one batched env (about 3x the env steps/s of one copy here). The
+    smaller gain of the two goal sets, measured over seeds 0-2: ppo 3.7-5.8, trpl 6.0-6.5,
+    gsde 5.0-6.1, sac 12.1-16.4, pink 7.6-14.6 (ppo at 30k steps: 2.5-5.1)."""
+    trainer = make_trainer(config(name, tmp_path, "eval.every_iters=0", "step.envs_per_worker=10",
+                                  f"train.total_env_steps={steps}"))
     assert_learns(trainer, margin=margin, episodes=16)
 
 
