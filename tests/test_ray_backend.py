@@ -20,6 +20,7 @@ from torchrl_tce.trainers import load_config, make_trainer
 from torchrl_tce.trainers.checkpoint import load_checkpoint
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.xdist_group("ray")  # one process: the module's tests share a Ray instance
 
 COMMON = ["log.logger=none", "log.progress_bar=false", "eval.every_iters=0", "eval.final_episodes=0",
           "train.episodes_per_iter=8"]
