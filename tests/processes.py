@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
+
+
+def as_in_a_terminal() -> None:
+    """A ``preexec_fn``: the child handles SIGINT as a terminal's foreground command does, also
+    when the tests run in the background of a script (which starts them with SIGINT ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _live_stat(pid: int) -> list[str] | None:

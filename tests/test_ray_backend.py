@@ -14,7 +14,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.processes import cmdline, descendants, wait_for_checkpoint, wait_until_gone
+from tests.processes import (
+    as_in_a_terminal,
+    cmdline,
+    descendants,
+    wait_for_checkpoint,
+    wait_until_gone,
+)
 from torchrl_tce.experiments import load_sweep, plan_runs, run_sweep
 from torchrl_tce.trainers import load_config, make_trainer
 from torchrl_tce.trainers.checkpoint import load_checkpoint
@@ -28,7 +34,13 @@ COMMON = ["log.logger=none", "log.progress_bar=false", "eval.every_iters=0", "ev
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    """A local Ray instance whose processes ignore SIGINT, as those of a cluster started in the
+    background of a script do (inherited; ``ray.cancel`` must still stop a running run)."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     yield
     ray.shutdown()
 
@@ -141,7 +153,8 @@ def test_a_signal_stops_a_ray_sweep_its_running_tasks_and_its_queued_ones(tmp_pa
         f"ray_address: {ray.get_runtime_context().gcs_address}\n")
     first, second, queued = plan_runs(load_sweep(path))
     process = subprocess.Popen([sys.executable, "-m", "torchrl_tce.sweep", "--config", str(path)], cwd=root,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               preexec_fn=as_in_a_terminal)
     try:
         wait_for_checkpoint(process, first.run_dir, timeout=300)
         wait_for_checkpoint(process, second.run_dir, timeout=300)

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.processes import descendants, wait_for_checkpoint, wait_until_gone
+from tests.processes import as_in_a_terminal, descendants, wait_for_checkpoint, wait_until_gone
 from torchrl_tce.experiments import load_sweep, plan_runs, run_sweep
 from torchrl_tce.sweep import main as sweep_main
 from torchrl_tce.trainers import ConfigError
@@ -93,7 +93,8 @@ def test_a_signal_stops_the_sweep_and_its_runs_which_resume_later(tmp_path, caps
                                             "eval.every_iters=0", "log.checkpoint_every_iters=1", "log.logger=none"])
     first, second = plan_runs(load_sweep(path))
     process = subprocess.Popen([sys.executable, "-m", "torchrl_tce.sweep", "--config", str(path)], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                               preexec_fn=as_in_a_terminal)
     try:
         wait_for_checkpoint(process, first.run_dir)
         runs = descendants(process.pid)
@@ -135,6 +136,25 @@ def test_stop_signals_call_back_once_and_a_second_ctrl_c_interrupts():
             time.sleep(1)  # the handler runs at the next bytecode; never reached
     assert calls == [1]
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_stop_signals_leave_an_ignored_signal_ignored():
+    """A sweep started with SIGINT ignored (the background of a script) goes on at Ctrl-C."""
+    from torchrl_tce.experiments.sweep import _StopSignals
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        calls, signals = [], _StopSignals()
+        with signals.calling(lambda: calls.append(1)):
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+            assert calls == [] and signals.received is None
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert calls == [1] and signals.received == signal.SIGTERM
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @pytest.mark.parametrize("fields, name", [

@@ -389,7 +389,16 @@ def _run_on_ray(sweep: SweepConfig, runs: list[RunSpec], log, signals: _StopSign
 
 def _execute_in(cwd: str, run: RunSpec, overrides: list[str], analyze: bool) -> dict:
     os.chdir(cwd)  # the run's relative paths (configs' bases, task assets) resolve as locally
-    return _execute(run, overrides, lambda message: None, analyze)
+    # ray.cancel interrupts a running task through Python's SIGINT handler, which a worker
+    # lacks when it inherited SIGINT ignored (a cluster started in the background of a script):
+    # the run would go on to its end
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
+    try:
+        return _execute(run, overrides, lambda message: None, analyze)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _duration(seconds: float) -> str:
@@ -425,7 +434,8 @@ class _StopSignals:
     and is kept in ``received``; a second Ctrl-C raises KeyboardInterrupt at once (the way out
     when stopping takes too long; the tables are then not written). The previous handlers come
     back after the block. Only the main thread can install handlers; elsewhere the block runs
-    without."""
+    without. A signal the process inherited ignored (SIGINT in the background of a script) stays
+    ignored, as Python leaves it."""
 
     def __init__(self, log=lambda message: None):
         self.log = log
@@ -446,7 +456,8 @@ class _StopSignals:
             elif signum == signal.SIGINT:
                 raise KeyboardInterrupt
 
-        previous = {signum: signal.signal(signum, handler) for signum in (signal.SIGTERM, signal.SIGINT)}
+        previous = {signum: signal.signal(signum, handler) for signum in (signal.SIGTERM, signal.SIGINT)
+                    if signal.getsignal(signum) is not signal.SIG_IGN}
         try:
             yield
         finally:
