@@ -125,17 +125,21 @@ def test_a_signal_stops_the_sweep_and_its_runs_which_resume_later(tmp_path, caps
 def test_stop_signals_call_back_once_and_a_second_ctrl_c_interrupts():
     from torchrl_tce.experiments.sweep import _StopSignals
 
-    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    calls, signals = [], _StopSignals()
-    with signals.calling(lambda: calls.append(1)):
-        os.kill(os.getpid(), signal.SIGTERM)
-        os.kill(os.getpid(), signal.SIGTERM)  # a second SIGTERM changes nothing
-        assert calls == [1] and signals.received == signal.SIGTERM
-        with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(1)  # the handler runs at the next bytecode; never reached
-    assert calls == [1]
-    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    try:
+        before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+        calls, signals = [], _StopSignals()
+        with signals.calling(lambda: calls.append(1)):
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGTERM)  # a second SIGTERM changes nothing
+            assert calls == [1] and signals.received == signal.SIGTERM
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1)  # the handler runs at the next bytecode; never reached
+        assert calls == [1]
+        assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    finally:
+        signal.signal(signal.SIGINT, outer)
 
 
 def test_stop_signals_leave_an_ignored_signal_ignored():
