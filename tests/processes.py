@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -12,6 +13,17 @@ def as_in_a_terminal() -> None:
     """A ``preexec_fn``: the child handles SIGINT as a terminal's foreground command does, also
     when the tests run in the background of a script (which starts them with SIGINT ignored)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@contextmanager
+def sigint_handled_by(handler):
+    """This process's SIGINT handler is ``handler`` within the block (``signal.SIG_IGN``: as in
+    the background of a script; ``signal.default_int_handler``: as in a terminal)."""
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _live_stat(pid: int) -> list[str] | None:

@@ -18,6 +18,7 @@ from tests.processes import (
     as_in_a_terminal,
     cmdline,
     descendants,
+    sigint_handled_by,
     wait_for_checkpoint,
     wait_until_gone,
 )
@@ -36,11 +37,8 @@ COMMON = ["log.logger=none", "log.progress_bar=false", "eval.every_iters=0", "ev
 def local_ray():
     """A local Ray instance whose processes ignore SIGINT, as those of a cluster started in the
     background of a script do (inherited; ``ray.cancel`` must still stop a running run)."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
+    with sigint_handled_by(signal.SIG_IGN):
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    finally:
-        signal.signal(signal.SIGINT, previous)
     yield
     ray.shutdown()
 

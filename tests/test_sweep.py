@@ -14,7 +14,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.processes import as_in_a_terminal, descendants, wait_for_checkpoint, wait_until_gone
+from tests.processes import (
+    as_in_a_terminal,
+    descendants,
+    sigint_handled_by,
+    wait_for_checkpoint,
+    wait_until_gone,
+)
 from torchrl_tce.experiments import load_sweep, plan_runs, run_sweep
 from torchrl_tce.sweep import main as sweep_main
 from torchrl_tce.trainers import ConfigError
@@ -125,8 +131,7 @@ def test_a_signal_stops_the_sweep_and_its_runs_which_resume_later(tmp_path, caps
 def test_stop_signals_call_back_once_and_a_second_ctrl_c_interrupts():
     from torchrl_tce.experiments.sweep import _StopSignals
 
-    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
-    try:
+    with sigint_handled_by(signal.default_int_handler):  # as in a terminal
         before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
         calls, signals = [], _StopSignals()
         with signals.calling(lambda: calls.append(1)):
@@ -138,16 +143,13 @@ def test_stop_signals_call_back_once_and_a_second_ctrl_c_interrupts():
                 time.sleep(1)  # the handler runs at the next bytecode; never reached
         assert calls == [1]
         assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
-    finally:
-        signal.signal(signal.SIGINT, outer)
 
 
 def test_stop_signals_leave_an_ignored_signal_ignored():
     """A sweep started with SIGINT ignored (the background of a script) goes on at Ctrl-C."""
     from torchrl_tce.experiments.sweep import _StopSignals
 
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
+    with sigint_handled_by(signal.SIG_IGN):
         calls, signals = [], _StopSignals()
         with signals.calling(lambda: calls.append(1)):
             assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
@@ -157,8 +159,6 @@ def test_stop_signals_leave_an_ignored_signal_ignored():
             os.kill(os.getpid(), signal.SIGTERM)
             assert calls == [1] and signals.received == signal.SIGTERM
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 @pytest.mark.parametrize("fields, name", [
